@@ -1,0 +1,163 @@
+"""simulate(): the one ``lax.scan`` driver every physics family shares.
+
+A *scene* is any pytree with a method ``step(state, dt, integrator) -> state``
+(integrator is static: a string or a hashable integrator object the scene accepts)
+and an attribute ``default_integrator``. States are pytrees with a scalar field ``t``.
+Particles/springs/FEM (:class:`jaxpba.Scene`), rigid bodies and fluids all follow it.
+
+The step is traced once per compile whatever ``steps`` is: frames are an outer
+``lax.scan`` over ``steps // save_every`` frames, each an inner ``lax.scan`` of
+``save_every`` steps (optionally ``jax.checkpoint``-ed, so reverse-mode memory grows
+with the number of frames, not steps), then the remaining ``steps % save_every``
+steps unsaved.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import struct
+
+__all__ = ["simulate", "Trajectory", "NonFiniteError", "check_dt"]
+
+
+class NonFiniteError(FloatingPointError, ValueError):
+    """A simulation produced NaN/Inf; ``.step`` is the first bad step (1-based)."""
+
+    def __init__(self, step: int, field: str = "state"):
+        self.step = int(step)
+        super().__init__(f"non-finite value in {field} first at step {self.step}")
+
+
+@struct.dataclass
+class Trajectory:
+    """Saved frames of a simulation.
+
+    Attributes:
+      times: (F,) simulation time of each saved frame (frame 0 is the initial state).
+      frames: the saved pytree per frame, each leaf stacked with a leading axis F
+        (by default the full state).
+      final: the state after the last step (not stacked).
+      first_nonfinite: int scalar, the first step (1-based) whose state held a NaN/Inf,
+        or -1 if none (only tracked with ``check=True``; else -1).
+    """
+
+    times: jnp.ndarray
+    frames: Any
+    final: Any
+    first_nonfinite: jnp.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.times.shape[0])
+
+    def frame(self, k: int):
+        """The k-th saved frame (unstacked pytree)."""
+        return jax.tree_util.tree_map(lambda a: a[k], self.frames)
+
+    def raise_if_nonfinite(self) -> "Trajectory":
+        """Raise :class:`NonFiniteError` naming the first bad step (host side)."""
+        s = int(np.asarray(self.first_nonfinite))
+        if s >= 0:
+            raise NonFiniteError(s)
+        return self
+
+
+def _all_finite(tree) -> jnp.ndarray:
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.asarray(a).dtype, jnp.inexact)]
+    if not leaves:
+        return jnp.asarray(True)
+    return jnp.all(jnp.stack(leaves))
+
+
+def check_dt(dt) -> None:
+    """Raise ValueError if a concrete ``dt`` is not a finite positive number."""
+    try:
+        val = np.asarray(dt)
+    except Exception:  # a tracer: cannot check here
+        return
+    if val.shape != ():
+        raise ValueError(f"dt: must be a scalar, got shape {val.shape}")
+    if not np.isfinite(val) or val <= 0:
+        raise ValueError(f"dt: must be finite and > 0, got {float(val)}")
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int = 1,
+             save: Optional[Callable] = None, checkpoint: bool = False,
+             check: bool = False, unroll: int = 1) -> Trajectory:
+    """Advance ``state`` by ``steps`` steps of size ``dt`` and return saved frames.
+
+    Args:
+      scene: the scene (static structure + parameters); see module docstring.
+      state: initial state pytree (with a scalar time ``t``).
+      dt: step size in seconds (scalar, may be traced; a concrete one must be > 0).
+      steps: number of steps (static Python int >= 0).
+      integrator: which method (static); ``None`` uses ``scene.default_integrator``.
+      save_every: save a frame every this many steps (static, >= 1).
+      save: function state -> pytree saved per frame (default: the whole state).
+      checkpoint: rematerialise each frame's inner steps in reverse mode
+        (``jax.checkpoint``); memory then grows with frames, not steps.
+      check: track the first step with a non-finite state; raises
+        :class:`NonFiniteError` when called outside ``jit``, else sets
+        ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`).
+      unroll: inner scan unroll factor (static).
+
+    Returns:
+      :class:`Trajectory` with ``num_frames = steps // save_every + 1``.
+    """
+    steps = int(steps)
+    save_every = int(save_every)
+    if steps < 0:
+        raise ValueError(f"steps: must be >= 0, got {steps}")
+    if save_every < 1:
+        raise ValueError(f"save_every: must be >= 1, got {save_every}")
+    check_dt(dt)
+    if integrator is None:
+        integrator = scene.default_integrator
+    save = save if save is not None else (lambda s: s)
+    dt = jnp.asarray(dt, dtype=jnp.result_type(state.t))
+
+    def one(carry, _):
+        s, bad, k = carry
+        s = scene.step(s, dt, integrator)
+        k = k + 1
+        if check:
+            bad = jnp.where((bad < 0) & ~_all_finite(s), k, bad)
+        return (s, bad, k), None
+
+    def run(carry, n):
+        if n == 0:
+            return carry
+        return jax.lax.scan(one, carry, None, length=n, unroll=min(unroll, n))[0]
+
+    def frame(carry, _):
+        carry = run(carry, save_every)
+        return carry, (carry[0].t, save(carry[0]))
+
+    if checkpoint:
+        frame = jax.checkpoint(frame, prevent_cse=False)
+
+    n_frames, rest = divmod(steps, save_every)
+    carry = (state, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32))
+    if n_frames > 0:
+        carry, (ts, saved) = jax.lax.scan(frame, carry, None, length=n_frames)
+    else:
+        ts = jnp.zeros((0,), jnp.result_type(state.t))
+        saved = jax.tree_util.tree_map(lambda a: jnp.zeros((0,) + jnp.shape(a), jnp.result_type(a)),
+                                       save(state))
+    carry = run(carry, rest)
+    s0 = save(state)
+    times = jnp.concatenate([jnp.reshape(jnp.asarray(state.t, ts.dtype), (1,)), ts])
+    frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[None], a]), s0, saved)
+    traj = Trajectory(times=times, frames=frames, final=carry[0], first_nonfinite=carry[1])
+    if check and _is_concrete(traj.first_nonfinite):
+        traj.raise_if_nonfinite()
+    return traj
