@@ -1,0 +1,57 @@
+"""Energies and momenta of particle states (course 2.1.2), per saved frame.
+
+All functions take a :class:`~jaxpba.Scene` and a state (or a trajectory) and use the
+free particles' masses (pinned particles are infinitely heavy and at rest).
+"""
+from __future__ import annotations
+
+from typing import Dict
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["kinetic_energy", "linear_momentum", "angular_momentum", "energy_report", "diagnostics"]
+
+
+def kinetic_energy(scene, state):
+    """() kinetic energy 1/2 sum m |v|^2 [J]."""
+    m = scene.mass * scene.free
+    return 0.5 * jnp.sum(m * jnp.sum(state.v * state.v, -1))
+
+
+def linear_momentum(scene, state):
+    """(3,) total linear momentum sum m v [kg m/s]."""
+    return jnp.sum((scene.mass * scene.free)[:, None] * state.v, 0)
+
+
+def angular_momentum(scene, state, origin=None):
+    """(3,) total angular momentum sum m (x - origin) x v about ``origin`` (default 0)."""
+    r = state.x if origin is None else state.x - origin
+    return jnp.sum((scene.mass * scene.free)[:, None] * jnp.cross(r, state.v), 0)
+
+
+def energy_report(scene, state) -> Dict[str, jnp.ndarray]:
+    """Kinetic, each potential (gravity, springs, ...), ``potential`` and ``total`` [J]."""
+    out = {"kinetic": kinetic_energy(scene, state)}
+    pots = scene.energies(state.x)
+    out.update(pots)
+    pot = sum(pots.values()) if pots else jnp.zeros((), state.x.dtype)
+    out["potential"] = jnp.asarray(pot)
+    out["total"] = out["kinetic"] + out["potential"]
+    return out
+
+
+def diagnostics(scene, traj) -> Dict[str, jnp.ndarray]:
+    """Per-frame energies and momenta of a trajectory whose frames are full states.
+
+    Returns a dict of arrays with leading axis F (frames): kinetic, each potential,
+    potential, total (J); linear_momentum (F, 3); angular_momentum (F, 3); and times.
+    """
+    def one(s):
+        d = energy_report(scene, s)
+        d["linear_momentum"] = linear_momentum(scene, s)
+        d["angular_momentum"] = angular_momentum(scene, s)
+        return d
+    out = jax.vmap(one)(traj.frames)
+    out["times"] = traj.times
+    return out

@@ -1,0 +1,144 @@
+"""Body forces on particles: gravity, linear drag, a user velocity field, user forces.
+
+Effects with ``needs_mass = True`` are called with the scene's masses as keyword
+``mass`` ((N,) [kg], 0 for pinned particles so they feel nothing).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import struct, validate
+from .effects import Effect
+
+__all__ = ["Gravity", "LinearDrag", "VelocityField", "UserForce", "Aging"]
+
+
+@struct.dataclass
+class Gravity(Effect):
+    """Uniform gravity ``f = m g``; energy ``-sum m g . x``.
+
+    Attributes: g: (3,) acceleration [m/s^2], default (0, -9.8, 0) (y up).
+    """
+
+    g: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, -9.8, 0.0], jnp.float32))
+
+    needs_mass = True
+    conservative = True
+    label = "gravity"
+
+    @classmethod
+    def create(cls, g=(0.0, -9.8, 0.0), dtype=None):
+        g = np.asarray(g, dtype=dtype or np.float32) if not validate.is_tracer(g) else g
+        validate.check_shape("gravity.g", g, (3,))
+        validate.check_finite("gravity.g", g)
+        return cls(g=jnp.asarray(g))
+
+    def force(self, x, v, t, *, mass):
+        return mass[:, None] * self.g.astype(x.dtype)
+
+    def energy(self, x, *, mass):
+        return -jnp.sum(mass * (x @ self.g.astype(x.dtype)))
+
+    def force_jvp(self, x, v, t, dx, dv, *, mass):
+        return jnp.zeros_like(x)
+
+
+@struct.dataclass
+class LinearDrag(Effect):
+    """Linear drag ``f = -c (v - wind)``; c: () or (N,) [N s/m], wind: (3,) [m/s]."""
+
+    c: jnp.ndarray
+    wind: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+
+    label = "drag"
+
+    @classmethod
+    def create(cls, c, wind=(0.0, 0.0, 0.0)):
+        validate.check_nonnegative("drag.c", c)
+        validate.check_shape("drag.wind", np.asarray(wind), (3,))
+        return cls(c=jnp.asarray(c), wind=jnp.asarray(wind))
+
+    def _c(self, x):
+        c = jnp.asarray(self.c, x.dtype)
+        return c[:, None] if c.ndim == 1 else c
+
+    def force(self, x, v, t):
+        wind = self.wind.astype(x.dtype)
+        return -self._c(x) * (v - wind)
+
+    def force_jvp(self, x, v, t, dx, dv):
+        return -self._c(x) * dv
+
+    def force_jacobian_diagonal(self, x, v, t, dt):
+        return jnp.broadcast_to(dt * self._c(x), x.shape)
+
+    def validate(self, num_particles):
+        c = jnp.asarray(self.c)
+        if c.ndim == 1 and c.shape[0] != num_particles:
+            raise ValueError(f"drag.c: expected shape () or ({num_particles},), got {c.shape}")
+
+
+@struct.dataclass
+class VelocityField(Effect):
+    """Drag toward a user velocity field: ``f = c (u(x, t) - v)``.
+
+    ``fn(x (N,3), t, params) -> (N,3)`` [m/s] is static; ``params`` (any pytree) and
+    ``c`` (() or (N,) [N s/m]) are traced.
+    """
+
+    c: jnp.ndarray
+    params: Any = None
+    fn: Callable = struct.static_field(default=None)
+
+    label = "velocity_field"
+
+    def force(self, x, v, t):
+        c = jnp.asarray(self.c, x.dtype)
+        c = c[:, None] if c.ndim == 1 else c
+        return c * (self.fn(x, t, self.params) - v)
+
+
+@struct.dataclass
+class UserForce(Effect):
+    """A user force ``fn(x, v, t, params) -> (N, 3)`` [N]; ``params`` are traced.
+
+    Give ``energy_fn(x, params)`` too if the force is conservative (diagnostics then
+    include it).
+    """
+
+    params: Any = None
+    fn: Callable = struct.static_field(default=None)
+    energy_fn: Callable = struct.static_field(default=None)
+
+    label = "user_force"
+
+    def force(self, x, v, t):
+        return self.fn(x, v, t, self.params)
+
+    def energy(self, x):
+        if self.energy_fn is None:
+            return jnp.zeros((), x.dtype)
+        return self.energy_fn(x, self.params)
+
+
+@struct.dataclass
+class Aging(Effect):
+    """Advances the per-particle attribute ``attrs[name]`` by dt each step (no force)."""
+
+    name: str = struct.static_field(default="age")
+
+    label = "aging"
+    updates_attrs = True
+    has_force = False
+
+    def force(self, x, v, t):
+        return jnp.zeros_like(x)
+
+    def update_attrs(self, attrs, dt):
+        attrs = dict(attrs)
+        attrs[self.name] = attrs[self.name] + dt
+        return attrs

@@ -1,0 +1,192 @@
+"""Springs on a regular 2-D lattice, computed as shifted-slice stencils.
+
+Particles of an ``nx x ny`` lattice are stored row-major (index ``i * ny + j``). A spring
+family is one offset ``(di, dj)`` (``di >= 0``) joining particle ``(i, j)`` to
+``(i + di, j + dj)`` wherever both exist. On XLA's CPU backend the gathers and
+scatter-adds of a general spring graph dominate a cloth step; slices and pads of the
+(nx, ny, 3) array do the same work without them (see DESIGN.md). The physics is
+exactly :mod:`jaxpba.springs` (tested equal to :class:`jaxpba.Springs`).
+"""
+from __future__ import annotations
+
+from typing import Sequence, Tuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import struct, validate
+from .effects import Effect
+from .springs import spring_pair_diag, spring_pair_energy, spring_pair_forces, spring_pair_jvp
+
+__all__ = ["LatticeSprings", "STRUCTURAL", "SHEAR", "BENDING"]
+
+STRUCTURAL = ((1, 0), (0, 1))
+SHEAR = ((1, 1), (1, -1))
+BENDING = ((2, 0), (0, 2))
+
+
+def _slices(shape, off):
+    """Slices (p, q) of the (nx, ny) lattice for offset ``off`` = (di, dj), di >= 0."""
+    nx, ny = shape
+    di, dj = off
+    p = (slice(0, nx - di), slice(max(0, -dj), ny - max(0, dj)))
+    q = (slice(di, nx), slice(max(0, dj), ny - max(0, -dj)))
+    return p, q
+
+
+def _pads(shape, off):
+    """Pad widths placing a family-shaped array at its p and q positions in (nx, ny, 3)."""
+    nx, ny = shape
+    di, dj = off
+    p = ((0, di), (max(0, -dj), max(0, dj)), (0, 0))
+    q = ((di, 0), (max(0, dj), max(0, -dj)), (0, 0))
+    return p, q
+
+
+def family_shape(shape, off):
+    nx, ny = shape
+    return (nx - off[0], ny - abs(off[1]))
+
+
+def family_pairs(shape, off) -> np.ndarray:
+    """(S_k, 2) particle index pairs of one offset family, in the family's row-major order."""
+    nx, ny = shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    p, q = _slices(shape, off)
+    return np.stack([idx[p].ravel(), idx[q].ravel()], 1)
+
+
+@struct.dataclass
+class LatticeSprings(Effect):
+    """Springs of offset families on an ``shape = (nx, ny)`` lattice.
+
+    Attributes:
+      ks, kd, rest: tuples with one entry per offset, each () or of the family's
+        shape ``(nx - di, ny - |dj|)``: stiffness [N], damping [N s], rest length [m].
+      shape: static (nx, ny); offsets: static tuple of (di, dj).
+    """
+
+    ks: Tuple[jnp.ndarray, ...]
+    kd: Tuple[jnp.ndarray, ...]
+    rest: Tuple[jnp.ndarray, ...]
+    shape: Tuple[int, int] = struct.static_field()
+    offsets: Tuple[Tuple[int, int], ...] = struct.static_field()
+    project: bool = struct.static_field(default=True)
+
+    conservative = True
+    label = "springs"
+
+    @classmethod
+    def create(cls, shape, positions, *, offsets: Sequence[Tuple[int, int]] = STRUCTURAL + SHEAR,
+               ks=1.0, kd=0.0, rest=None, project: bool = True):
+        """Lattice springs with rest lengths measured from ``positions`` ((nx*ny, 3)).
+
+        ``ks``/``kd`` may be a scalar (all springs), or a sequence with one value or array
+        per offset.
+        """
+        nx, ny = int(shape[0]), int(shape[1])
+        offsets = tuple((int(a), int(b)) for a, b in offsets)
+        for k, (di, dj) in enumerate(offsets):
+            if di < 0 or (di == 0 and dj <= 0) or di >= nx or abs(dj) >= ny:
+                raise ValueError(f"offsets[{k}]: invalid lattice offset {(di, dj)} for shape {(nx, ny)}")
+        P = np.asarray(positions)
+        validate.check_shape("positions", P, (nx * ny, 3))
+        validate.check_finite("positions", P)
+        dtype = P.dtype if np.issubdtype(P.dtype, np.floating) else np.float32
+        G = P.reshape(nx, ny, 3)
+
+        def per_offset(val, name):
+            if isinstance(val, (list, tuple)):
+                if len(val) != len(offsets):
+                    raise ValueError(f"{name}: expected {len(offsets)} entries (one per offset), got {len(val)}")
+                vals = list(val)
+            else:
+                vals = [val] * len(offsets)
+            out = []
+            for k, (off, a) in enumerate(zip(offsets, vals)):
+                a = jnp.asarray(a, dtype)
+                fs = family_shape((nx, ny), off)
+                if a.ndim != 0 and a.shape != fs:
+                    raise ValueError(f"{name}[{k}]: expected shape () or {fs}, got {a.shape}")
+                out.append(a)
+            return tuple(out)
+
+        if rest is None:
+            rests = []
+            for off in offsets:
+                p, q = _slices((nx, ny), off)
+                rests.append(np.linalg.norm(G[q] - G[p], axis=-1).astype(dtype))
+            rest = tuple(jnp.asarray(r) for r in rests)
+        else:
+            rest = per_offset(rest, "rest")
+        for k, r in enumerate(rest):
+            validate.check_positive(f"rest[{k}]", r)
+        ksv, kdv = per_offset(ks, "ks"), per_offset(kd, "kd")
+        for k in range(len(offsets)):
+            validate.check_nonnegative(f"ks[{k}]", ksv[k])
+            validate.check_nonnegative(f"kd[{k}]", kdv[k])
+        return cls(ks=ksv, kd=kdv, rest=tuple(rest), shape=(nx, ny), offsets=offsets, project=project)
+
+    @property
+    def num_springs(self) -> int:
+        return sum(int(np.prod(family_shape(self.shape, o))) for o in self.offsets)
+
+    def pairs(self) -> np.ndarray:
+        """(S, 2) the equivalent general spring list (families concatenated)."""
+        return np.concatenate([family_pairs(self.shape, o) for o in self.offsets])
+
+    def flat_params(self):
+        """(ks, kd, rest) as (S,) arrays in the order of :meth:`pairs`."""
+        def flat(vals):
+            return jnp.concatenate([jnp.broadcast_to(a, family_shape(self.shape, o)).ravel()
+                                    for a, o in zip(vals, self.offsets)])
+        return flat(self.ks), flat(self.kd), flat(self.rest)
+
+    def validate(self, num_particles: int) -> None:
+        if self.shape[0] * self.shape[1] != num_particles:
+            raise ValueError(f"springs: lattice {self.shape} has {self.shape[0] * self.shape[1]} "
+                             f"particles, scene has {num_particles}")
+
+    def _grid(self, a):
+        return a.reshape(self.shape + (3,))
+
+    def _scatter(self, fams, sign_q):
+        out = None
+        for off, f in zip(self.offsets, fams):
+            pp, pq = _pads(self.shape, off)
+            term = jnp.pad(f, pp) + (sign_q * jnp.pad(f, pq) if sign_q else 0)
+            out = term if out is None else out + term
+        return out.reshape(-1, 3)
+
+    def force(self, x, v, t):
+        X, V = self._grid(x), self._grid(v)
+        fams = []
+        for k, off in enumerate(self.offsets):
+            p, q = _slices(self.shape, off)
+            fams.append(spring_pair_forces(X[q] - X[p], V[q] - V[p], self.ks[k], self.kd[k], self.rest[k]))
+        return self._scatter(fams, -1.0)
+
+    def energy(self, x):
+        X = self._grid(x)
+        e = 0.0
+        for k, off in enumerate(self.offsets):
+            p, q = _slices(self.shape, off)
+            e = e + jnp.sum(spring_pair_energy(X[q] - X[p], self.ks[k], self.rest[k]))
+        return e
+
+    def force_jvp(self, x, v, t, dx, dv):
+        X, V, DX, DV = (self._grid(a) for a in (x, v, dx, dv))
+        fams = []
+        for k, off in enumerate(self.offsets):
+            p, q = _slices(self.shape, off)
+            fams.append(spring_pair_jvp(X[q] - X[p], V[q] - V[p], self.ks[k], self.kd[k], self.rest[k],
+                                        DX[q] - DX[p], DV[q] - DV[p], self.project))
+        return self._scatter(fams, -1.0)
+
+    def force_jacobian_diagonal(self, x, v, t, dt):
+        X = self._grid(x)
+        fams = []
+        for k, off in enumerate(self.offsets):
+            p, q = _slices(self.shape, off)
+            fams.append(spring_pair_diag(X[q] - X[p], self.ks[k], self.kd[k], self.rest[k], dt))
+        return self._scatter(fams, 1.0)
