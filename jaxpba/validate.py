@@ -29,7 +29,7 @@ def shape_of(x):
 def first_index(mask: np.ndarray):
     """Index (int, or tuple for ndim > 1) of the first True entry of ``mask``."""
     flat = np.flatnonzero(np.ravel(mask))
-    if flat.size == 0:
+    if flat.size == 0 or np.ndim(mask) == 0:
         return None
     idx = np.unravel_index(int(flat[0]), np.shape(mask))
     return int(idx[0]) if len(idx) == 1 else tuple(int(i) for i in idx)

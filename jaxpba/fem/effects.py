@@ -1,0 +1,181 @@
+"""FEM as scene effects: the mesh vertices are the scene's particles.
+
+* :class:`Elastic`: hyperelastic energy of a mesh (force = -grad E by autodiff),
+  ``force_jvp`` = ``-K dx`` with the per-element (optionally PSD-projected) stiffness,
+  a Jacobi diagonal, and :meth:`Elastic.linearize` (the stiffness built once, applied
+  many times) used by :class:`jaxpba.fem.FEMImplicitEuler`.
+* :class:`RayleighDamping`: ``f = -D v`` with ``D = alpha M + beta K(x)``.
+
+2D (triangle) meshes act on the x-y coordinates of (N, 3) scene positions; their
+z-forces are zero (see :mod:`jaxpba.fem.mesh`).
+"""
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import jax.numpy as jnp
+
+from .. import struct, validate
+from ..effects import Effect
+from . import energy as _energy
+from . import stiffness as _stiff
+from .materials import Material
+from .mesh import Mesh
+
+__all__ = ["Elastic", "RayleighDamping", "Linearization"]
+
+
+def _pad(f, x):
+    """Pad (N, d) to x's (N, 3) with zero columns."""
+    k = x.shape[-1] - f.shape[-1]
+    if k == 0:
+        return f.astype(x.dtype)
+    return jnp.concatenate([f.astype(x.dtype), jnp.zeros(f.shape[:-1] + (k,), x.dtype)], -1)
+
+
+@struct.dataclass
+class Linearization:
+    """A force linearisation at a point: ``df = -K dx - C dv`` with ``K`` a
+    :class:`~jaxpba.fem.stiffness.Stiffness` (or None) and ``C = c_mass * diag(m) + c_k K``."""
+
+    K: Any
+    mass: Any = None          # (N,) for the alpha M term of damping, else None
+    k_dx: Any = 1.0           # coefficient of K dx in -df
+    k_dv: Any = 0.0           # coefficient of K dv in -df
+    m_dv: Any = 0.0           # coefficient of M dv in -df
+
+    def jvp(self, x, dx, dv):
+        """The linearised force change (N, 3) for position/velocity changes (N, 3)."""
+        d = self.K.dim
+        w = self.k_dx * dx[:, :d] + self.k_dv * dv[:, :d]
+        out = -_pad(self.K.matvec(w), x)
+        if self.mass is not None:
+            out = out - self.m_dv * self.mass[:, None].astype(x.dtype) * dv
+        return out
+
+    def diagonal(self, x, dt):
+        """Diagonal of ``-(dt^2 df/dx + dt df/dv)`` (N, 3)."""
+        out = _pad((dt * dt * self.k_dx + dt * self.k_dv) * self.K.diagonal(), x)
+        if self.mass is not None:
+            out = out + dt * self.m_dv * self.mass[:, None].astype(x.dtype)
+        return out
+
+
+@struct.dataclass
+class Elastic(Effect):
+    """Elastic energy of a tetrahedral/triangle mesh whose vertices are the particles.
+
+    Attributes:
+      mesh: :class:`~jaxpba.fem.Mesh` (rest shape).
+      material: :class:`~jaxpba.fem.Material` (E, nu, rho traced; () or (E,) each).
+      Fp_inv: optional (E, d, d) inverse plastic deformation (``Fe = F Fp^-1``);
+        updated by :class:`~jaxpba.fem.PlasticScene`.
+      projected: (static) ``force_jvp``/``linearize`` use per-element Hessians with
+        eigenvalues clamped at 0 (K PSD, Newton matrix SPD); False: exact Hessian.
+    """
+
+    mesh: Mesh
+    material: Material
+    Fp_inv: Optional[jnp.ndarray] = None
+    projected: bool = struct.static_field(default=True)
+
+    conservative = True
+    label = "elastic"
+
+    @classmethod
+    def create(cls, mesh: Mesh, material: Optional[Material] = None, *, model: str = "stable_neo_hookean",
+               youngs=1e5, poisson=0.4, density=1000.0, projected: bool = True, Fp_inv=None) -> "Elastic":
+        """An elastic effect; give a ``material`` or the ``model``/``youngs``/``poisson``/``density``."""
+        if not isinstance(mesh, Mesh):
+            raise ValueError(f"elastic.mesh: expected a jaxpba.fem.Mesh, got {type(mesh).__name__}")
+        if material is None:
+            material = Material.create(model, youngs, poisson, density, dtype=mesh.rest.dtype)
+        material.check_elements(mesh.num_elements)
+        if Fp_inv is not None:
+            validate.check_shape("elastic.Fp_inv", Fp_inv, (mesh.num_elements, mesh.dim, mesh.dim))
+        return cls(mesh=mesh, material=material, Fp_inv=Fp_inv, projected=projected)
+
+    def energy(self, x, **kw):
+        """Elastic energy [J] at (N, 3) (or (N, d)) positions."""
+        return _energy.energy(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv).astype(x.dtype)
+
+    def force(self, x, v, t, **kw):
+        """(N, 3) elastic forces -dE/dx [N] (autodiff)."""
+        return _pad(_energy.forces(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv), x)
+
+    def stiffness(self, x, *, project=None) -> _stiff.Stiffness:
+        """Per-element stiffness at positions x (projected unless ``project=False``)."""
+        p = self.projected if project is None else project
+        return _stiff.stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p)
+
+    def force_jvp(self, x, v, t, dx, dv, **kw):
+        d = self.mesh.dim
+        if self.projected:
+            return -_pad(self.stiffness(x).matvec(dx[:, :d]), x)
+        return -_pad(_stiff.hessian_vector_product(self.mesh, self.material, x[:, :d], dx[:, :d], self.Fp_inv), x)
+
+    def force_jacobian_diagonal(self, x, v, t, dt):
+        return _pad(dt * dt * self.stiffness(x).diagonal(), x)
+
+    def linearize(self, x, v, t) -> Linearization:
+        """The stiffness at x, built once: ``jvp(x, dx, dv) = -K dx``."""
+        return Linearization(K=self.stiffness(x))
+
+    def validate(self, num_particles: int) -> None:
+        if self.mesh.num_vertices != num_particles:
+            raise ValueError(f"elastic.mesh: has {self.mesh.num_vertices} vertices but the scene has "
+                             f"{num_particles} particles (mesh vertices are the particles)")
+        self.material.check_elements(self.mesh.num_elements)
+
+
+@struct.dataclass
+class RayleighDamping(Effect):
+    """Rayleigh damping ``f = -(alpha M + beta K(x)) v`` [N].
+
+    Attributes:
+      elastic: the :class:`Elastic` effect whose stiffness K is used (its projected
+        stiffness when ``elastic.projected``, so the damping never adds energy).
+      mass: (N,) lumped masses [kg] (``jaxpba.fem.lumped_mass``); M = diag(mass).
+      alpha: mass-proportional coefficient [1/s]; beta: stiffness-proportional [s].
+
+    ``force_jvp`` linearises with K frozen at x: ``-(alpha M + beta K) dv`` (the
+    ``dK/dx v`` term is dropped, the usual choice, keeping the Newton matrix SPD).
+    """
+
+    elastic: Elastic
+    mass: jnp.ndarray
+    alpha: jnp.ndarray
+    beta: jnp.ndarray
+
+    label = "damping"
+
+    @classmethod
+    def create(cls, elastic: Elastic, mass, alpha=0.0, beta=0.0) -> "RayleighDamping":
+        validate.check_nonnegative("damping.alpha", alpha)
+        validate.check_nonnegative("damping.beta", beta)
+        validate.check_shape("damping.mass", mass, (elastic.mesh.num_vertices,))
+        validate.check_positive("damping.mass", mass)
+        return cls(elastic=elastic, mass=jnp.asarray(mass), alpha=jnp.asarray(alpha), beta=jnp.asarray(beta))
+
+    def _Kv(self, x, w):
+        d = self.elastic.mesh.dim
+        return _pad(self.elastic.stiffness(x).matvec(w[:, :d]), x)
+
+    def force(self, x, v, t, **kw):
+        a, b = self.alpha.astype(x.dtype), self.beta.astype(x.dtype)
+        return -(a * self.mass[:, None].astype(x.dtype) * v + b * self._Kv(x, v))
+
+    def force_jvp(self, x, v, t, dx, dv, **kw):
+        return self.force(x, dv, t)
+
+    def force_jacobian_diagonal(self, x, v, t, dt):
+        a, b = self.alpha.astype(x.dtype), self.beta.astype(x.dtype)
+        return dt * (a * self.mass[:, None].astype(x.dtype) + b * _pad(self.elastic.stiffness(x).diagonal(), x))
+
+    def linearize(self, x, v, t) -> Linearization:
+        return Linearization(K=self.elastic.stiffness(x), mass=self.mass, k_dx=0.0,
+                             k_dv=self.beta.astype(x.dtype), m_dv=self.alpha.astype(x.dtype))
+
+    def validate(self, num_particles: int) -> None:
+        if self.mass.shape != (num_particles,):
+            raise ValueError(f"damping.mass: expected shape ({num_particles},), got {self.mass.shape}")

@@ -1,0 +1,135 @@
+"""Element stiffness: per-element Hessians (vmapped autodiff), PSD projection,
+matrix-free products, Jacobi diagonal and sparse assembly. Never a dense global matrix.
+
+The elastic energy of element e is ``V_e psi(F_e)`` with ``F_e = xe^T g_e`` linear in the
+element's vertices (:func:`jaxpba.fem.kinematics.shape_gradients`). Its Hessian is
+``K_e = B_e^T H_e B_e`` with the (d^2, d^2) Hessian ``H_e = V_e d^2 psi / dF^2`` (F flattened
+row-major). :class:`Stiffness` stores only ``H`` (E, d^2, d^2) and ``g`` (E, d+1, d): memory
+and time linear in E. Projection (``project=True``) clamps the eigenvalues of each ``H_e``
+at zero, so every ``K_e`` -- and K -- is positive semidefinite.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import struct
+from . import kinematics
+from .energy import element_params
+from .materials import MODELS
+
+__all__ = ["Stiffness", "stiffness", "project_psd", "hessian_vector_product"]
+
+
+def project_psd(H):
+    """Clamp the eigenvalues of a batch of symmetric matrices (..., n, n) at zero."""
+    H = 0.5 * (H + jnp.swapaxes(H, -1, -2))
+    w, Q = jnp.linalg.eigh(H)
+    return (Q * jnp.maximum(w, 0.0)[..., None, :]) @ jnp.swapaxes(Q, -1, -2)
+
+
+@struct.dataclass
+class Stiffness:
+    """The stiffness matrix ``K = d^2 E / dx^2`` of a mesh, kept per element.
+
+    Attributes:
+      H: (E, d^2, d^2) volume-weighted Hessians of psi in F [J].
+      g: (E, d+1, d) shape-function gradients [1/m].
+      elements: (E, d+1) vertex indices.
+      num_vertices: N (static).
+    """
+
+    H: jnp.ndarray
+    g: jnp.ndarray
+    elements: jnp.ndarray
+    num_vertices: int = struct.static_field()
+
+    @property
+    def dim(self) -> int:
+        return int(self.g.shape[-1])
+
+    def matvec(self, dx):
+        """``K dx`` for (N, d) dx -> (N, d) [N]."""
+        d = self.dim
+        dxe = dx[self.elements]                                   # (E, d+1, d)
+        dF = jnp.einsum("eai,eaj->eij", dxe, self.g).reshape(-1, d * d)
+        dP = jnp.einsum("emn,en->em", self.H, dF).reshape(-1, d, d)
+        out = jnp.einsum("eij,eaj->eai", dP, self.g)
+        return kinematics.scatter_add(out, self.elements, self.num_vertices)
+
+    def diagonal(self):
+        """(N, d) diagonal of K (for a Jacobi preconditioner)."""
+        d = self.dim
+        H4 = self.H.reshape(-1, d, d, d, d)
+        Hd = jnp.diagonal(H4, axis1=1, axis2=3)                   # (E, j, l, i)
+        de = jnp.einsum("eaj,ejli,eal->eai", self.g, Hd, self.g)
+        return kinematics.scatter_add(de, self.elements, self.num_vertices)
+
+    def element_matrices(self):
+        """(E, (d+1) d, (d+1) d) element matrices K_e, vertex-major dof order (a, i)."""
+        d = self.dim
+        H4 = self.H.reshape(-1, d, d, d, d)
+        Ke = jnp.einsum("eaj,eijkl,ebl->eaibk", self.g, H4, self.g)
+        n = (d + 1) * d
+        return Ke.reshape(-1, n, n)
+
+    def to_scipy(self):
+        """Assembled ``scipy.sparse.csr_matrix`` of shape (N d, N d) (host side)."""
+        import scipy.sparse as sp
+        d = self.dim
+        Ke = np.asarray(self.element_matrices())
+        T = np.asarray(self.elements)
+        dof = (T[:, :, None] * d + np.arange(d)[None, None, :]).reshape(T.shape[0], -1)
+        rows = np.repeat(dof, dof.shape[1], axis=1).ravel()
+        cols = np.tile(dof, (1, dof.shape[1])).ravel()
+        n = self.num_vertices * d
+        return sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(n, n)).tocsr()
+
+    def to_bcoo(self):
+        """Assembled ``jax.experimental.sparse.BCOO`` (N d, N d) (duplicates summed lazily)."""
+        from jax.experimental import sparse
+        d = self.dim
+        Ke = self.element_matrices()
+        T = self.elements
+        dof = (T[:, :, None] * d + jnp.arange(d)[None, None, :]).reshape(T.shape[0], -1)
+        m = dof.shape[1]
+        rows = jnp.repeat(dof, m, axis=1).ravel()
+        cols = jnp.tile(dof, (1, m)).ravel()
+        n = self.num_vertices * d
+        return sparse.BCOO((Ke.ravel(), jnp.stack([rows, cols], -1)), shape=(n, n))
+
+
+def _psi_flat(model, d, Fp=None):
+    psi = MODELS[model]
+
+    def f(Fflat, m, l, Fpi):
+        F = Fflat.reshape(d, d)
+        return psi(F if Fpi is None else F @ Fpi, m, l)
+
+    return f
+
+
+def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiffness:
+    """Per-element Hessians of the elastic energy at positions x (N, d) (vmapped autodiff)."""
+    d = mesh.dim
+    F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv).reshape(-1, d * d)
+    mu, lam = element_params(material, mesh.num_elements)
+    f = _psi_flat(material.model, d)
+    hess = jax.hessian(f)
+    if Fp_inv is None:
+        H = jax.vmap(lambda a, m, l: hess(a, m, l, None))(F, mu.astype(F.dtype), lam.astype(F.dtype))
+    else:
+        H = jax.vmap(hess)(F, mu.astype(F.dtype), lam.astype(F.dtype), Fp_inv)
+    H = H * mesh.volume.astype(F.dtype)[:, None, None]
+    if project:
+        H = project_psd(H)
+    return Stiffness(H=H, g=kinematics.shape_gradients(mesh.Dm_inv).astype(F.dtype),
+                     elements=mesh.elements, num_vertices=mesh.num_vertices)
+
+
+def hessian_vector_product(mesh, material, x, dx, Fp_inv=None):
+    """Exact ``K(x) dx`` (N, d) by forward-over-reverse autodiff, without any Hessian stored."""
+    from .energy import energy
+    g = lambda y: jax.grad(energy, argnums=2)(mesh, material, y, Fp_inv)
+    return jax.jvp(g, (x,), (dx,))[1]

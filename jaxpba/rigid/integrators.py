@@ -1,0 +1,143 @@
+"""Rigid-body steppers. Each maps (scene, state, dt) -> state.
+
+* ``symplectic_euler``: kick P, L with the forces at the current state (world frame),
+  contact, drift x with v = P/M and q with the exponential map of the world omega
+  = I(q)^-1 L (left multiplication), renormalised. World L is stepped directly, so it
+  is conserved exactly without torque; the explicit orientation drift lets the energy
+  wander at O(dt) for fast asymmetric spin.
+* ``rk4``: classical Runge-Kutta 4 on (x, q, P, L) with q' = 1/2 (0, omega) q, forces at
+  every stage, q renormalised (smooth forces only: penalty contact, not impulses).
+* ``stable`` (default): the kick-drift above with the free rotation stepped by the
+  implicit midpoint rule on the body-frame angular momentum, L_b' = cay(-dt w_m) L_b
+  with w_m = I0^-1 (L_b + L_b')/2 (Newton, 3 x 3), and q' = q cay(dt w_m). It conserves
+  world L (by construction), |L_b| and the kinetic energy exactly, for any spin rate:
+  the implicit gyroscopic step.
+* ``explicit``: the classical explicit gyroscopic treatment, body-frame omega' = omega +
+  dt I0^-1 (tau_b - omega x I0 omega), q' = q exp(dt omega'). It gains energy for
+  fast-spinning asymmetric bodies; kept for comparison.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import quat
+from .state import RigidState, kinematics
+
+__all__ = ["INTEGRATORS", "step", "free_rotation_midpoint", "NEWTON_ITERATIONS"]
+
+NEWTON_ITERATIONS = 6
+
+
+def _mv(A, x):
+    return jnp.einsum("bij,bj->bi", A, x)
+
+
+def _kick(scene, state, dt, kin, contact_ok=True):
+    f, tau = scene.wrench(state, kin)
+    P = state.P + dt * f
+    L = state.L + dt * tau
+    if scene.contact is not None:
+        P, L = scene.contact.apply(scene, state, kin, P, L, dt)
+    return P, L
+
+
+def _symplectic_euler(scene, state, dt):
+    kin = scene.kinematics(state)
+    P, L = _kick(scene, state, dt, kin)
+    omega = _mv(kin.inv_inertia, L)
+    x = state.x + dt * P / scene.mass[:, None]
+    q = quat.normalize(quat.multiply(quat.exp(dt * omega), state.q))
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+
+
+def _skew(w):
+    z = jnp.zeros_like(w[..., 0])
+    return jnp.stack([jnp.stack([z, -w[..., 2], w[..., 1]], -1),
+                      jnp.stack([w[..., 2], z, -w[..., 0]], -1),
+                      jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTON_ITERATIONS):
+    """Implicit-midpoint torque-free step of body-frame momenta Lb (B, 3).
+
+    Solves F(Y) = Y - Lb - dt (M x I0^-1 M) = 0, M = (Lb + Y)/2 (Euler's equations
+    L_b' = L_b x omega_b) by Newton from the explicit guess. Returns the midpoint body
+    angular velocity w_m (B, 3); the exact update is then L_b' = cay(-dt w_m) L_b.
+    """
+    eye = jnp.eye(3, dtype=Lb.dtype)
+    Y = Lb
+    for _ in range(iterations):
+        Mm = 0.5 * (Lb + Y)
+        w = _mv(inv_inertia, Mm)
+        F = Y - Lb - dt * jnp.cross(Mm, w)
+        # dF/dY = I - dt/2 ( -[w] + [M] I0^-1 )
+        J = eye - 0.5 * dt * (-_skew(w) + _skew(Mm) @ inv_inertia)
+        Y = Y - jnp.linalg.solve(J, F[..., None])[..., 0]
+    return _mv(inv_inertia, 0.5 * (Lb + Y))
+
+
+def _stable(scene, state, dt):
+    kin = scene.kinematics(state)
+    P, L = _kick(scene, state, dt, kin)
+    x = state.x + dt * P / scene.mass[:, None]
+    Lb = _mv(jnp.swapaxes(kin.R, -1, -2), L)
+    wm = free_rotation_midpoint(scene.inertia, scene.inv_inertia_body, Lb, dt)
+    q = quat.normalize(quat.multiply(state.q, quat.cayley(dt * wm)))
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+
+
+def _explicit(scene, state, dt):
+    kin = scene.kinematics(state)
+    Rt = jnp.swapaxes(kin.R, -1, -2)
+    f, tau = scene.wrench(state, kin)
+    wb = _mv(scene.inv_inertia_body, _mv(Rt, state.L))
+    taub = _mv(Rt, tau)
+    wb = wb + dt * _mv(scene.inv_inertia_body, taub - jnp.cross(wb, _mv(scene.inertia, wb)))
+    P = state.P + dt * f
+    if scene.contact is not None:
+        L = _mv(kin.R, _mv(scene.inertia, wb))
+        P, L = scene.contact.apply(scene, state, kin, P, L, dt)
+        wb = _mv(scene.inv_inertia_body, _mv(Rt, L))
+    x = state.x + dt * P / scene.mass[:, None]
+    q = quat.normalize(quat.multiply(state.q, quat.exp(dt * wb)))
+    L = quat.rotate(q, _mv(scene.inertia, wb))
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+
+
+def _deriv(scene, s):
+    kin = scene.kinematics(s)
+    f, tau = scene.wrench(s, kin)
+    om = jnp.concatenate([jnp.zeros_like(kin.omega[:, :1]), kin.omega], axis=-1)
+    return kin.v, 0.5 * quat.multiply(om, s.q), f, tau
+
+
+def _rk4(scene, state, dt):
+    if scene.contact is not None:
+        raise ValueError("integrator 'rk4': impulse contact needs a kick-drift integrator "
+                         "('stable', 'symplectic_euler', 'explicit'); use PenaltyContact with rk4")
+
+    def at(s, k, h):
+        q = quat.normalize(s.q + h * k[1])
+        return RigidState(x=s.x + h * k[0], q=q, P=s.P + h * k[2], L=s.L + h * k[3], t=s.t + h)
+
+    k1 = _deriv(scene, state)
+    k2 = _deriv(scene, at(state, k1, 0.5 * dt))
+    k3 = _deriv(scene, at(state, k2, 0.5 * dt))
+    k4 = _deriv(scene, at(state, k3, dt))
+    comb = [(a + 2 * b + 2 * c + d) / 6.0 for a, b, c, d in zip(k1, k2, k3, k4)]
+    out = at(state, comb, dt)
+    return out
+
+
+INTEGRATORS = {"symplectic_euler": _symplectic_euler, "rk4": _rk4, "stable": _stable,
+               "explicit": _explicit}
+
+
+def step(scene, state, dt, integrator: str):
+    """One step of the named integrator (see module docstring)."""
+    try:
+        fn = INTEGRATORS[integrator]
+    except (KeyError, TypeError):
+        raise ValueError(f"integrator: unknown rigid integrator {integrator!r}; "
+                         f"choose one of {sorted(INTEGRATORS)}") from None
+    return fn(scene, state, dt)

@@ -1,0 +1,265 @@
+"""RigidScene: bodies (mass, inertia, contact geometry) + effects + contact.
+
+Runs through :func:`jaxpba.simulate` like every scene: ``scene.step(state, dt,
+integrator)`` with a static integrator name (``"stable"`` by default, also
+``"symplectic_euler"``, ``"rk4"``, ``"explicit"``; see :mod:`jaxpba.rigid.integrators`).
+
+>>> import jaxpba.rigid as rb, jaxpba
+>>> scene = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0)], effects=[rb.Gravity()])
+>>> state = scene.init_state(x=[[0.0, 0.0, 5.0]], omega=[[0.1, 3.0, 0.0]])
+>>> traj = jaxpba.simulate(scene, state, dt=1e-2, steps=10)
+>>> traj.final.x.shape
+(1, 3)
+"""
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence, Tuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import struct
+from .. import validate as V
+from . import integrators as _int
+from . import quat
+from .body import RigidBody
+from .contact import ImpulseContact, contact_points
+from .effects import Gravity
+from .state import Kinematics, RigidState, kinematics, point_velocities, world_points
+
+__all__ = ["RigidScene", "make_scene", "check_inertia"]
+
+
+def check_inertia(name: str, inertia) -> None:
+    """Inertia tensors (..., 3, 3): finite, symmetric, positive definite, and obeying the
+    triangle inequality of principal moments (I1 + I2 >= I3). Raises ValueError."""
+    if V.is_tracer(inertia):
+        return
+    a = np.asarray(inertia, dtype=np.float64).reshape(-1, 3, 3)
+    for b, I in enumerate(a):
+        nm = f"{name}[{b}]"
+        if not np.all(np.isfinite(I)):
+            raise ValueError(f"{nm}: non-finite value")
+        scale = max(np.abs(I).max(), 1e-300)
+        if np.abs(I - I.T).max() > 1e-9 * scale:
+            raise ValueError(f"{nm}: inertia tensor must be symmetric")
+        w = np.linalg.eigvalsh(I)
+        if not w[0] > 0:
+            raise ValueError(f"{nm}: inertia tensor must be positive definite, principal moments {w.tolist()}")
+        if w[0] + w[1] < w[2] * (1 - 1e-9):
+            raise ValueError(f"{nm}: principal moments {w.tolist()} violate I1 + I2 >= I3 (no real mass distribution)")
+
+
+@struct.dataclass
+class RigidScene:
+    """B rigid bodies. Build with :func:`make_scene`.
+
+    Attributes:
+      mass: (B,) kg.
+      inertia: (B, 3, 3) body-frame inertia tensors about the centres of mass, kg m^2.
+      points: (B, K, 3) object-space contact points, m (padded; see ``point_mask``).
+      radius: (B,) contact radius swept around the points, m.
+      point_mask: (B, K) 1.0 for real contact points, 0.0 for padding.
+      effects: tuple of force effects (:mod:`jaxpba.rigid.effects`, PenaltyContact).
+      contact: an :class:`ImpulseContact` or None.
+      default_integrator: static integrator name.
+    """
+
+    mass: jnp.ndarray
+    inertia: jnp.ndarray
+    points: jnp.ndarray
+    radius: jnp.ndarray
+    point_mask: jnp.ndarray
+    effects: Tuple[Any, ...] = ()
+    contact: Optional[ImpulseContact] = None
+    default_integrator: str = struct.static_field(default="stable")
+
+    # -------------------------------------------------------------- derived
+    @property
+    def num_bodies(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def inv_inertia_body(self):
+        """(B, 3, 3) body-frame I0^-1."""
+        return jnp.linalg.inv(self.inertia)
+
+    def kinematics(self, state: RigidState) -> Kinematics:
+        """R, v, omega, world I^-1 of every body (see :class:`Kinematics`)."""
+        return kinematics(self.mass, self.inv_inertia_body, state)
+
+    def velocity(self, state):
+        """(B, 3) centre-of-mass velocity P / M, m/s."""
+        return state.P / self.mass[:, None]
+
+    def omega(self, state):
+        """(B, 3) world angular velocity I^-1 L, rad/s."""
+        return self.kinematics(state).omega
+
+    def world_inertia(self, state):
+        """(B, 3, 3) world inertia R I0 R^T, kg m^2."""
+        R = quat.to_matrix(state.q)
+        return R @ self.inertia @ jnp.swapaxes(R, -1, -2)
+
+    def body_omega(self, state):
+        """(B, 3) angular velocity in the body frame, I0^-1 R^T L, rad/s."""
+        return jnp.einsum("bij,bj->bi", self.inv_inertia_body, quat.rotate(quat.conjugate(state.q), state.L))
+
+    def world_points(self, state, r0=None):
+        """(B, K, 3) world positions of object-space points r0 (default: contact points)."""
+        return world_points(state, self.points if r0 is None else jnp.asarray(r0))
+
+    def point_velocities(self, state, r0=None):
+        """(B, K, 3) world velocities v + omega x R r0 of object-space points r0."""
+        r0 = self.points if r0 is None else jnp.asarray(r0)
+        return point_velocities(self.kinematics(state), quat.rotate(state.q[:, None, :], r0))
+
+    def kinetic_energy(self, state):
+        """(B,) kinetic energy P^2/2M + L.omega/2, J."""
+        kin = self.kinematics(state)
+        return (0.5 * jnp.sum(state.P ** 2, -1) / self.mass + 0.5 * jnp.sum(state.L * kin.omega, -1))
+
+    def potential_energy(self, state):
+        """() potential energy of the conservative effects (gravity, springs), J."""
+        e = jnp.zeros((), state.x.dtype)
+        for eff in self.effects:
+            if hasattr(eff, "energy"):
+                e = e + eff.energy(self, state)
+        return e
+
+    def energy(self, state):
+        """() total mechanical energy, J."""
+        return jnp.sum(self.kinetic_energy(state)) + self.potential_energy(state)
+
+    def min_gap(self, state, colliders=None):
+        """() smallest gap of any contact point to the given colliders (default: the
+        impulse contact's), m; negative when penetrating."""
+        cols = colliders if colliders is not None else self.contact.colliders
+        g, _, _, m = contact_points(self, state, self.kinematics(state), cols)
+        return jnp.min(jnp.where(m > 0, g, jnp.inf))
+
+    # ----------------------------------------------------------- dynamics
+    def wrench(self, state, kin=None):
+        """Total world force (B, 3) N and torque (B, 3) N m of all effects."""
+        kin = self.kinematics(state) if kin is None else kin
+        f = jnp.zeros_like(state.P)
+        tau = jnp.zeros_like(state.L)
+        for eff in self.effects:
+            df, dtau = eff.wrench(self, state, kin)
+            f, tau = f + df, tau + dtau
+        return f, tau
+
+    def step(self, state: RigidState, dt, integrator=None) -> RigidState:
+        """One step of ``integrator`` (static name; default ``self.default_integrator``)."""
+        return _int.step(self, state, dt, self.default_integrator if integrator is None else integrator)
+
+    def init_state(self, x, q=None, *, v=None, omega=None, P=None, L=None, t=0.0) -> RigidState:
+        """Initial state from positions x (B, 3) m, orientations q (B, 4) (normalised;
+        default identity), and either velocities v (B, 3) m/s / world omega (B, 3) rad/s or
+        momenta P / L. Missing velocities are zero."""
+        B = self.num_bodies
+        dt_ = self.mass.dtype
+        x = jnp.asarray(x, dt_)
+        V.check_shape("x", x, (B, 3))
+        V.check_finite("x", x)
+        if q is None:
+            q = quat.identity((B,), dt_)
+        else:
+            V.check_shape("q", q, (B, 4))
+            V.check_finite("q", q)
+            if not V.is_tracer(q):
+                nq = np.linalg.norm(np.asarray(q, np.float64), axis=1)
+                bad = ~(nq > 1e-6)
+                if bad.any():
+                    raise ValueError(f"q[{int(np.flatnonzero(bad)[0])}]: zero quaternion, not a rotation")
+            q = quat.normalize(jnp.asarray(q, dt_))
+        for name, val in (("v", v), ("omega", omega), ("P", P), ("L", L)):
+            if val is not None:
+                V.check_shape(name, val, (B, 3))
+                V.check_finite(name, val)
+        if v is not None and P is not None:
+            raise ValueError("init_state: give v or P, not both")
+        if omega is not None and L is not None:
+            raise ValueError("init_state: give omega or L, not both")
+        P = (jnp.zeros((B, 3), dt_) if v is None else jnp.asarray(v, dt_) * self.mass[:, None]) if P is None \
+            else jnp.asarray(P, dt_)
+        if L is None:
+            L = jnp.zeros((B, 3), dt_)
+            if omega is not None:
+                st = RigidState(x=x, q=q, P=P, L=L, t=jnp.asarray(t, dt_))
+                L = jnp.einsum("bij,bj->bi", self.world_inertia(st), jnp.asarray(omega, dt_))
+        return RigidState(x=x, q=q, P=P, L=jnp.asarray(L, dt_), t=jnp.asarray(t, dt_))
+
+
+def _check_colliders(name, colliders):
+    for k, c in enumerate(colliders):
+        if not hasattr(c, "distance"):
+            raise ValueError(f"{name}[{k}]: not a collider ({type(c).__name__}); needs distance()")
+        if hasattr(c, "check"):
+            c.check()
+
+
+def _adapt(effect):
+    """Accept the particle core's ``jaxpba.Gravity`` as rigid gravity."""
+    from ..forces import Gravity as CoreGravity
+    if isinstance(effect, CoreGravity):
+        return Gravity(g=effect.g)
+    return effect
+
+
+def make_scene(bodies: Sequence[RigidBody], *, effects: Sequence = (), contact: Optional[ImpulseContact] = None,
+               integrator: str = "stable", dtype=None) -> RigidScene:
+    """Validate and stack bodies into a :class:`RigidScene`.
+
+    Args:
+      bodies: sequence of :class:`RigidBody` (``box``, ``sphere``, ``capsule``,
+        ``cylinder``, ``from_mesh``, ``custom``); contact points are padded to the
+        largest count.
+      effects: force effects (Gravity, Damping, ForceTorque, PointForce, PointSprings,
+        PenaltyContact).
+      contact: optional :class:`ImpulseContact` (non-smooth contact, kick-drift integrators).
+      integrator: default integrator name.
+      dtype: float dtype (default: jax's default float).
+    """
+    bodies = list(bodies)
+    if not bodies:
+        raise ValueError("bodies: need at least one body")
+    dtype = dtype or jnp.result_type(float)
+    for k, b in enumerate(bodies):
+        if not isinstance(b, RigidBody):
+            raise ValueError(f"bodies[{k}]: not a RigidBody ({type(b).__name__})")
+        V.check_scalar_positive(f"bodies[{k}].mass", b.mass)
+        V.check_shape(f"bodies[{k}].inertia", b.inertia, (3, 3))
+        check_inertia(f"bodies[{k}].inertia", b.inertia)
+        V.check_shape(f"bodies[{k}].points", b.points, (None, 3))
+        V.check_finite(f"bodies[{k}].points", b.points)
+        V.check_nonnegative(f"bodies[{k}].radius", b.radius)
+    K = max(V.shape_of(b.points)[0] for b in bodies)
+    pts, mask = [], []
+    for b in bodies:
+        p = jnp.asarray(b.points, dtype)
+        n = p.shape[0]
+        pts.append(jnp.concatenate([p, jnp.zeros((K - n, 3), dtype)]))
+        mask.append(jnp.asarray(np.r_[np.ones(n), np.zeros(K - n)], dtype))
+    if integrator not in _int.INTEGRATORS:
+        raise ValueError(f"integrator: unknown rigid integrator {integrator!r}; choose one of {sorted(_int.INTEGRATORS)}")
+    effects = tuple(_adapt(e) for e in effects)
+    for k, e in enumerate(effects):
+        if not hasattr(e, "wrench"):  # a particle effect other than gravity
+            raise ValueError(f"effects[{k}]: not a rigid-body effect ({type(e).__name__}); needs wrench()")
+        if hasattr(e, "check"):
+            e.check(len(bodies))
+        _check_colliders(f"effects[{k}].colliders", getattr(e, "colliders", ()))
+    if contact is not None:
+        if not isinstance(contact, ImpulseContact):
+            raise ValueError(f"contact: expected ImpulseContact, got {type(contact).__name__}")
+        contact.check()
+        if not contact.colliders:
+            raise ValueError("contact.colliders: no colliders given")
+        _check_colliders("contact.colliders", contact.colliders)
+        if integrator == "rk4":
+            raise ValueError("integrator: 'rk4' cannot run impulse contact; use PenaltyContact or a kick-drift integrator")
+    stack = lambda name: jnp.stack([jnp.asarray(getattr(b, name), dtype) for b in bodies])
+    return RigidScene(mass=stack("mass"), inertia=stack("inertia"), points=jnp.stack(pts),
+                      radius=stack("radius"), point_mask=jnp.stack(mask), effects=effects,
+                      contact=contact, default_integrator=integrator)

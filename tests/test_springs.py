@@ -1,0 +1,113 @@
+"""Spring physics: closed form vs autodiff energy, coincident endpoints, lattice == graph."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba as jp
+from jaxpba.springs import spring_energy, spring_forces, spring_pair_forces, spring_pair_jvp
+
+
+def _random_springs(seed=0, n=12, s=30):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, 3))
+    v = rng.normal(size=(n, 3))
+    i = rng.integers(0, n, s)
+    j = (i + rng.integers(1, n, s)) % n
+    ks = rng.uniform(1, 5, s)
+    rest = rng.uniform(0.5, 2.0, s)
+    return x, v, i, j, ks, rest
+
+
+def test_closed_form_force_equals_minus_grad_energy():
+    x, v, i, j, ks, rest = _random_springs()
+    x = jnp.asarray(x)
+    f_closed = spring_forces(x, jnp.zeros_like(x), i, j, ks, 0.0, rest)
+    f_auto = -jax.grad(spring_energy)(x, i, j, ks, rest)
+    rel = jnp.max(jnp.abs(f_closed - f_auto)) / jnp.max(jnp.abs(f_auto))
+    assert rel < 1e-10
+
+
+def test_damping_term_matches_formula():
+    # f_p = [ks (l/r - 1) + kd (dv . d)/(r l)] d / l for one spring, checked by hand
+    xp, xq = np.array([0.1, 0.2, -0.3]), np.array([1.0, -0.5, 0.4])
+    vp, vq = np.array([0.3, 0.0, 0.1]), np.array([-0.2, 0.5, 0.0])
+    ks, kd, r = 3.0, 0.7, 0.8
+    d = xq - xp
+    l = np.linalg.norm(d)
+    want = (ks * (l / r - 1) + kd * np.dot(vq - vp, d) / (r * l)) * d / l
+    got = spring_pair_forces(jnp.asarray(d), jnp.asarray(vq - vp), ks, kd, r)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12)
+    sp = jp.Springs.create([[0, 1]], rest=[r], ks=ks, kd=kd, dtype=jnp.float64)
+    f = sp.force(jnp.asarray(np.stack([xp, xq])), jnp.asarray(np.stack([vp, vq])), 0.0)
+    np.testing.assert_allclose(np.asarray(f), np.stack([want, -want]), rtol=1e-12)
+
+
+def test_coincident_endpoints_finite_force_and_gradient():
+    x = jnp.zeros((2, 3))
+    sp = jp.Springs.create([[0, 1]], rest=[1.0], ks=10.0, kd=1.0, dtype=jnp.float64)
+    f = sp.force(x, jnp.ones((2, 3)).at[0].set(0.0), 0.0)
+    assert jnp.all(jnp.isfinite(f))
+    g = jax.grad(lambda x: sp.energy(x))(x)
+    gk = jax.grad(lambda ks: jp.Springs(sp.i, sp.j, ks, sp.kd, sp.rest).force(x, x, 0.0).sum())(sp.ks)
+    gf = jax.jacfwd(lambda x: sp.force(x, jnp.zeros_like(x), 0.0))(x)
+    assert jnp.all(jnp.isfinite(g)) and jnp.all(jnp.isfinite(gk)) and jnp.all(jnp.isfinite(gf))
+    # a step through simulate from coincident points stays finite
+    scene = jp.Scene.create(jnp.zeros((2, 3)), mass=1.0, effects=[sp])
+
+    def loss(ks, x0):
+        s = scene.replace(effects=(sp.replace(ks=ks),))
+        st = s.initial_state(positions=x0)
+        return jp.simulate(s, st, 1e-3, 20).final.x[1, 0]
+
+    grads = jax.grad(loss, argnums=(0, 1))(sp.ks, jnp.zeros((2, 3)))
+    assert all(bool(jnp.all(jnp.isfinite(a))) for a in grads)
+
+
+def test_projected_jacobian_equals_exact_when_stretched():
+    # stretched springs, no damping: the projected linearisation is the exact Hessian
+    x, v, i, j, ks, rest = _random_springs(1)
+    rest = rest * 0.2  # all stretched
+    sp = jp.Springs.create(np.stack([i, j], 1), rest=rest, ks=ks, kd=0.0, dtype=jnp.float64)
+    x, dx = jnp.asarray(x), jnp.asarray(np.random.default_rng(3).normal(size=x.shape))
+    z = jnp.zeros_like(x)
+    exact = jax.jvp(lambda xx: sp.force(xx, z, 0.0), (x,), (dx,))[1]
+    proj = sp.force_jvp(x, z, 0.0, dx, z)
+    np.testing.assert_allclose(np.asarray(proj), np.asarray(exact), rtol=1e-10, atol=1e-12)
+
+
+def test_projected_stiffness_is_negative_semidefinite_when_compressed():
+    x, v, i, j, ks, rest = _random_springs(2)
+    rest = rest * 10.0  # all compressed: the exact Hessian is indefinite
+    sp = jp.Springs.create(np.stack([i, j], 1), rest=rest, ks=ks, dtype=jnp.float64)
+    x = jnp.asarray(x)
+    z = jnp.zeros_like(x)
+    J = jax.jacfwd(lambda xx: sp.force_jvp(x, z, 0.0, xx, z))(z).reshape(x.size, x.size)
+    assert np.linalg.eigvalsh(np.asarray(J)).max() < 1e-9
+    Jex = jax.jacfwd(lambda xx: sp.force(xx, z, 0.0))(x).reshape(x.size, x.size)
+    assert np.linalg.eigvalsh(np.asarray(Jex)).max() > 1e-3
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_lattice_springs_equal_graph_springs(dtype):
+    lat = jp.cloth(5, 4, layout="lattice", ks=[50.0, 40.0, 30.0, 20.0], kd=0.5, dtype=dtype)
+    gra = jp.cloth(5, 4, layout="graph", ks=[50.0, 40.0, 30.0, 20.0], kd=0.5, dtype=dtype)
+    rng = np.random.default_rng(0)
+    x = lat.positions + jnp.asarray(0.003 * rng.normal(size=lat.positions.shape), dtype)
+    v = jnp.asarray(rng.normal(size=x.shape), dtype)
+    tol = 1e-4 if dtype == jnp.float32 else 1e-12
+    for a, b in [(lat.force(x, v, 0.0), gra.force(x, v, 0.0)),
+                 (lat.force_jvp(x, v, 0.0, v, x), gra.force_jvp(x, v, 0.0, v, x)),
+                 (lat.force_jacobian_diagonal(x, v, 0.0, 0.01), gra.force_jacobian_diagonal(x, v, 0.0, 0.01))]:
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol * float(jnp.max(jnp.abs(b))))
+    np.testing.assert_allclose(float(lat.energies(x)["springs"]), float(gra.energies(x)["springs"]), rtol=tol)
+
+
+def test_anchor_is_zero_length_spring():
+    a = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], k=4.0, c=0.5, dtype=jnp.float64)
+    x = jnp.asarray([[0.0, 0, 0], [1.0, 2.0, 0.0]])
+    v = jnp.asarray([[0.0, 0, 0], [0.0, 1.0, 0.0]])
+    f = a.force(x, v, 0.0)
+    np.testing.assert_allclose(np.asarray(f[1]), [-4.0, -4.0 - 0.5, 0.0])
+    np.testing.assert_allclose(float(a.energy(x)), 0.5 * 4.0 * 2.0)
+    np.testing.assert_allclose(np.asarray(-jax.grad(a.energy)(x)), np.asarray(a.force(x, jnp.zeros_like(x), 0.0)))
