@@ -29,3 +29,13 @@ __all__ = [
     "kinetic_energy", "linear_momentum", "angular_momentum", "energy_report", "diagnostics",
     "cloth", "cloth_positions", "chain",
 ]
+
+_SUBPACKAGES = ("rigid", "fem", "fluids", "viz", "io", "fit", "ensemble", "gradcheck", "bench")
+
+
+def __getattr__(name):
+    """Physics families and extras load on first use (``jp.fluids`` imports jax-cfd then)."""
+    if name in _SUBPACKAGES:
+        import importlib
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
