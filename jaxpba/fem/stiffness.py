@@ -6,7 +6,8 @@ element's vertices (:func:`jaxpba.fem.kinematics.shape_gradients`). Its Hessian 
 ``K_e = B_e^T H_e B_e`` with the (d^2, d^2) Hessian ``H_e = V_e d^2 psi / dF^2`` (F flattened
 row-major). :class:`Stiffness` stores only ``H`` (E, d^2, d^2) and ``g`` (E, d+1, d): memory
 and time linear in E. Projection (``project=True``) clamps the eigenvalues of each ``H_e``
-at zero, so every ``K_e`` -- and K -- is positive semidefinite.
+at zero (analytically, :mod:`jaxpba.fem.eigensystem`; :func:`project_psd` is the
+generic ``eigh`` version), so every ``K_e`` -- and K -- is positive semidefinite.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import numpy as np
 from .. import struct
 from . import kinematics
 from .energy import element_params
+from .eigensystem import projected_hessian
 from .materials import MODELS
 
 __all__ = ["Stiffness", "stiffness", "project_psd", "hessian_vector_product"]
@@ -111,19 +113,34 @@ def _psi_flat(model, d, Fp=None):
 
 
 def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiffness:
-    """Per-element Hessians of the elastic energy at positions x (N, d) (vmapped autodiff)."""
+    """Per-element Hessians of the elastic energy at positions x (N, d).
+
+    ``project=False``: exact, by vmapped ``jax.hessian`` of psi in F. ``project=True``:
+    eigenvalues clamped at 0 -- analytically for the isotropic models
+    (:mod:`jaxpba.fem.eigensystem`); the linear (Cauchy) model's Hessian is constant and
+    already PSD. With plasticity the projection is done for ``Fe = F Fp^-1`` and mapped
+    back (``dFe = dF Fp^-1``), which keeps it PSD.
+    """
     d = mesh.dim
-    F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv).reshape(-1, d * d)
+    F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv)
+    E = F.shape[0]
     mu, lam = element_params(material, mesh.num_elements)
-    f = _psi_flat(material.model, d)
-    hess = jax.hessian(f)
-    if Fp_inv is None:
-        H = jax.vmap(lambda a, m, l: hess(a, m, l, None))(F, mu.astype(F.dtype), lam.astype(F.dtype))
+    mu, lam = mu.astype(F.dtype), lam.astype(F.dtype)
+    psi = MODELS[material.model]
+    if project and material.model != "linear":
+        Fe = F if Fp_inv is None else F @ Fp_inv
+        H = projected_hessian(psi, Fe, mu, lam, project=True)
+        if Fp_inv is not None:
+            H4 = H.reshape(E, d, d, d, d)
+            H = jnp.einsum("eijkl,eaj,ebl->eiakb", H4, Fp_inv, Fp_inv).reshape(E, d * d, d * d)
     else:
-        H = jax.vmap(hess)(F, mu.astype(F.dtype), lam.astype(F.dtype), Fp_inv)
+        hess = jax.hessian(_psi_flat(material.model, d))
+        Ff = F.reshape(E, d * d)
+        if Fp_inv is None:
+            H = jax.vmap(lambda a, m, l: hess(a, m, l, None))(Ff, mu, lam)
+        else:
+            H = jax.vmap(hess)(Ff, mu, lam, Fp_inv)
     H = H * mesh.volume.astype(F.dtype)[:, None, None]
-    if project:
-        H = project_psd(H)
     return Stiffness(H=H, g=kinematics.shape_gradients(mesh.Dm_inv).astype(F.dtype),
                      elements=mesh.elements, num_vertices=mesh.num_vertices)
 

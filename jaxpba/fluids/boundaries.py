@@ -94,12 +94,12 @@ def pad_axis(x, axis: int, mode: str, lo=None, hi=None):
     return jnp.concatenate(parts, axis=axis)
 
 
-def _wall_value(bd: Boundary, a: int, side: int, k: int, padded_before: int):
+def _wall_value(bd: Boundary, a: int, side: int, k: int, padded):
     """Wall velocity component k on axis a's side, shaped to broadcast along the
-    array after axes < ``padded_before`` were padded."""
+    array whose axes in ``padded`` were already padded."""
     v = bd.wall_velocity[a][side, k]
     v = jnp.expand_dims(v, a)
-    pads = [(G, G) if b < padded_before and b != a else (0, 0) for b in range(bd.ndim)]
+    pads = [(G, G) if b in padded and b != a else (0, 0) for b in range(bd.ndim)]
     if any(p != (0, 0) for p in pads):
         v = jnp.pad(v, pads, mode="edge")
     return v
@@ -108,13 +108,15 @@ def _wall_value(bd: Boundary, a: int, side: int, k: int, padded_before: int):
 def pad_velocity(bd: Boundary, u, k: int, axes=None):
     """Pad velocity component ``k`` (shape = grid) along ``axes`` (default all)."""
     axes = range(bd.ndim) if axes is None else axes
+    done = []
     for a in axes:
         if bd.kinds[a] == "periodic":
             u = pad_axis(u, a, "periodic")
         else:
-            lo = _wall_value(bd, a, 0, k, a)
-            hi = _wall_value(bd, a, 1, k, a)
+            lo = _wall_value(bd, a, 0, k, done)
+            hi = _wall_value(bd, a, 1, k, done)
             u = pad_axis(u, a, "face" if a == k else "dirichlet", lo.astype(u.dtype), hi.astype(u.dtype))
+        done.append(a)
     return u
 
 

@@ -9,8 +9,8 @@ Solves ``A phi = div u*`` with ``A`` the cell-centred Laplacian over fluid cells
   Laplacian with Neumann walls). Not jax-cfd's dense eigendecomposition.
 * Obstacles: conjugate gradients on the masked Laplacian, preconditioned by the
   transform solve of the obstacle-free box (a few tens of iterations).
-Both are linear and differentiable (CG through ``jax.scipy.sparse.linalg.cg``,
-whose adjoint is another CG solve).
+Both are linear and differentiable (CG via ``cg.solve_spd``, whose adjoint is
+another CG solve).
 """
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy import fft as jfft
 
 from .boundaries import Boundary, pad_scalar, pad_mask, shifted, free_face_mask
+from .cg import solve_spd
 from .operators import divergence
 
 __all__ = ["transform_poisson_solve", "masked_laplacian", "solve_pressure", "project"]
@@ -46,6 +46,37 @@ def _inverse_eigenvalues(shape, step, kinds, dtype_name):
     return inv.astype(dtype_name)
 
 
+def dct2(x, axis: int):
+    """Unnormalised DCT-II along ``axis`` (= scipy's ``dct(type=2)/2``) via one real
+    FFT of the even/odd reordered signal (Makhoul 1980); ~2x faster than
+    ``jax.scipy.fft.dct`` on CPU."""
+    x = jnp.moveaxis(x, axis, -1)
+    n = x.shape[-1]
+    v = jnp.concatenate([x[..., ::2], x[..., 1::2][..., ::-1]], axis=-1)
+    r = jnp.fft.rfft(v, axis=-1)
+    m = n // 2 + 1
+    full = jnp.concatenate([r, jnp.conj(r[..., 1:n - m + 1][..., ::-1])], axis=-1)
+    tw = np.exp(-1j * np.pi * np.arange(n) / (2 * n)).astype(full.dtype)
+    return jnp.moveaxis(jnp.real(full * tw).astype(x.dtype), -1, axis)
+
+
+def idct2(y, axis: int):
+    """Inverse of :func:`dct2` along ``axis`` (one inverse real FFT)."""
+    y = jnp.moveaxis(y, axis, -1)
+    n = y.shape[-1]
+    m = n // 2 + 1
+    rev = jnp.concatenate([jnp.zeros_like(y[..., :1]), y[..., :0:-1]], axis=-1)[..., :m]
+    cdt = jnp.result_type(y.dtype, jnp.complex64)
+    tw = np.exp(1j * np.pi * np.arange(m) / (2 * n)).astype(cdt)
+    v = jnp.fft.irfft(tw * (y[..., :m] - 1j * rev), n=n, axis=-1)
+    h = (n + 1) // 2
+    a, b = v[..., :h], v[..., h:][..., ::-1]
+    if n % 2:
+        b = jnp.concatenate([b, jnp.zeros_like(a[..., :1])], axis=-1)
+    x = jnp.stack([a, b], axis=-1).reshape(v.shape[:-1] + (2 * h,))[..., :n]
+    return jnp.moveaxis(x.astype(y.dtype), -1, axis)
+
+
 def transform_poisson_solve(bd: Boundary, rhs):
     """Solve the obstacle-free box Laplacian ``A phi = rhs`` (mean-free solution)."""
     shape, kinds = rhs.shape, bd.kinds
@@ -54,14 +85,14 @@ def transform_poisson_solve(bd: Boundary, rhs):
     inv = _inverse_eigenvalues(tuple(shape), tuple(bd.step), tuple(kinds), np.dtype(rhs.dtype).name)
     y = rhs
     for a in walls:
-        y = jfft.dct(y, type=2, axis=a, norm="ortho")
+        y = dct2(y, a)
     if periodic:
         y = jnp.fft.rfftn(y, axes=periodic)
     y = y * inv
     if periodic:
         y = jnp.fft.irfftn(y, s=[shape[a] for a in periodic], axes=periodic).astype(rhs.dtype)
     for a in walls:
-        y = jfft.idct(y, type=2, axis=a, norm="ortho")
+        y = idct2(y, a)
     return y
 
 
@@ -94,17 +125,18 @@ def solve_pressure(bd: Boundary, rhs, *, tol=None, maxiter=200):
     b = rhs * fluid
     b = b - fluid * jnp.sum(b) / jnp.maximum(jnp.sum(fluid), 1)
     if tol is None:
-        tol = 1e-13 if dtype == jnp.float64 else 1e-7
+        tol = 1e-13 if dtype == jnp.float64 else 1e-6
 
     def A(x):  # positive semi-definite on fluid cells, identity-free on solid cells
         return -masked_laplacian(bd, x * fluid, w) * fluid
 
-    def M(r):
-        return -transform_poisson_solve(bd, r * fluid) * fluid
+    nfluid = jnp.maximum(jnp.sum(fluid), 1)
 
-    x0 = M(b)
-    x, _ = jax.scipy.sparse.linalg.cg(A, -b, x0=-x0, tol=tol, atol=0.0, maxiter=maxiter, M=M)
-    return x
+    def M(r):  # SPD on the range of A: fluid-masked, fluid-mean removed
+        z = -transform_poisson_solve(bd, r * fluid) * fluid
+        return z - fluid * jnp.sum(z) / nfluid
+
+    return solve_spd(A, -b, x0=-M(b), M=M, tol=tol, maxiter=maxiter)
 
 
 def project(bd: Boundary, velocity, *, tol=None, maxiter=200):

@@ -32,3 +32,6 @@ __all__ = [
     "mesh_mass_properties", "principal_axes", "rotate_inertia", "sphere_properties",
     "RigidScene", "check_inertia", "make_scene", "Kinematics", "RigidState",
 ]
+from .mixed import CouplingSprings, MixedScene, MixedState  # noqa: E402
+
+__all__ += ["CouplingSprings", "MixedScene", "MixedState"]

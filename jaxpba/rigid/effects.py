@@ -189,4 +189,4 @@ class PointSprings:
 
 def _pose_only(scene, state):
     from .state import kinematics
-    return kinematics(scene.mass, jnp.linalg.inv(scene.inertia), state)
+    return kinematics(scene.mass, scene.inv_inertia_body, state)

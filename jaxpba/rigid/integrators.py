@@ -18,14 +18,15 @@
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from . import quat
-from .state import RigidState, kinematics
+from .state import RigidState, inv3, kinematics
 
 __all__ = ["INTEGRATORS", "step", "free_rotation_midpoint", "NEWTON_ITERATIONS"]
 
-NEWTON_ITERATIONS = 6
+NEWTON_ITERATIONS = 5
 
 
 def _mv(A, x):
@@ -61,18 +62,23 @@ def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTO
     """Implicit-midpoint torque-free step of body-frame momenta Lb (B, 3).
 
     Solves F(Y) = Y - Lb - dt (M x I0^-1 M) = 0, M = (Lb + Y)/2 (Euler's equations
-    L_b' = L_b x omega_b) by Newton from the explicit guess. Returns the midpoint body
+    L_b' = L_b x omega_b) by a fixed number of Newton steps (a ``fori_loop``) from
+    the explicit Euler guess; quadratic convergence reaches float64 round-off for
+    dt |omega| up to about 0.5. Returns the midpoint body
     angular velocity w_m (B, 3); the exact update is then L_b' = cay(-dt w_m) L_b.
     """
     eye = jnp.eye(3, dtype=Lb.dtype)
-    Y = Lb
-    for _ in range(iterations):
+
+    def newton(_, Y):
         Mm = 0.5 * (Lb + Y)
         w = _mv(inv_inertia, Mm)
         F = Y - Lb - dt * jnp.cross(Mm, w)
         # dF/dY = I - dt/2 ( -[w] + [M] I0^-1 )
         J = eye - 0.5 * dt * (-_skew(w) + _skew(Mm) @ inv_inertia)
-        Y = Y - jnp.linalg.solve(J, F[..., None])[..., 0]
+        return Y - _mv(inv3(J), F)
+
+    Y0 = Lb + dt * jnp.cross(Lb, _mv(inv_inertia, Lb))      # explicit Euler guess
+    Y = jax.lax.fori_loop(0, iterations, newton, Y0)
     return _mv(inv_inertia, 0.5 * (Lb + Y))
 
 

@@ -97,19 +97,26 @@ def mesh_mass_properties(vertices, faces, density=1.0, *, validate: bool = True)
         faces = check_mesh(vertices, faces)
         V.check_scalar_positive("density", density)
     faces = np.asarray(faces)
-    v = jnp.asarray(vertices)
+    # concrete inputs: integrate in float64 numpy on the host (fast, exact); traced
+    # inputs (inside jit/grad/vmap): the same formulas in jax.numpy
+    concrete = not (V.is_tracer(vertices) or V.is_tracer(density))
+    xp = np if concrete else jnp
+    v = np.asarray(vertices, np.float64) if concrete else jnp.asarray(vertices)
     a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    det = jnp.einsum("ij,ij->i", a, jnp.cross(b, c))          # 6 x signed tet volume
-    vol = jnp.sum(det) / 6.0
+    det = xp.einsum("ij,ij->i", a, xp.cross(b, c))          # 6 x signed tet volume
+    vol = xp.sum(det) / 6.0
     s = a + b + c
-    com = jnp.sum(det[:, None] * s, axis=0) / 24.0 / vol    # sum V_k (a+b+c)/4 / V
+    com = xp.sum(det[:, None] * s, axis=0) / 24.0 / vol    # sum V_k (a+b+c)/4 / V
     # second moment of each tet (0, a, b, c): V/20 (a a^T + b b^T + c c^T + s s^T)
     outer = lambda p: p[:, :, None] * p[:, None, :]
-    C = jnp.einsum("i,ijk->jk", det / 120.0, outer(a) + outer(b) + outer(c) + outer(s))
-    rho = jnp.asarray(density, v.dtype)
+    C = xp.einsum("i,ijk->jk", det / 120.0, outer(a) + outer(b) + outer(c) + outer(s))
+    rho = float(density) if concrete else jnp.asarray(density, v.dtype)
     m = rho * vol
-    C = rho * C - m * jnp.outer(com, com)                     # about the centre of mass
-    inertia = jnp.trace(C) * jnp.eye(3, dtype=v.dtype) - C
+    C = rho * C - m * xp.outer(com, com)                     # about the centre of mass
+    inertia = xp.trace(C) * xp.eye(3) - C
+    if concrete:
+        f = lambda x: jnp.asarray(x, jnp.result_type(float))
+        m, com, inertia, vol = f(m), f(com), f(inertia), f(vol)
     return MassProperties(mass=m, com=com, inertia=inertia, volume=vol)
 
 

@@ -25,7 +25,7 @@ from . import quat
 from .body import RigidBody
 from .contact import ImpulseContact, contact_points
 from .effects import Gravity
-from .state import Kinematics, RigidState, kinematics, point_velocities, world_points
+from .state import Kinematics, RigidState, inv3, kinematics, point_velocities, world_points
 
 __all__ = ["RigidScene", "make_scene", "check_inertia"]
 
@@ -82,7 +82,7 @@ class RigidScene:
     @property
     def inv_inertia_body(self):
         """(B, 3, 3) body-frame I0^-1."""
-        return jnp.linalg.inv(self.inertia)
+        return inv3(self.inertia)
 
     def kinematics(self, state: RigidState) -> Kinematics:
         """R, v, omega, world I^-1 of every body (see :class:`Kinematics`)."""

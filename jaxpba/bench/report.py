@@ -1,0 +1,423 @@
+"""``python -m jaxpba.bench report [--quick] [--out docs/report] [--families ...]``
+
+The accuracy-vs-time report: runs every work-precision benchmark the families provide
+(``jaxpba.bench.integrators``, ``.rigid``, ``.fem``, ``.fluids``; a family whose module
+is missing or fails is skipped and the page says why), and writes one markdown page
+(``accuracy_vs_time.md``) with log-log PNG charts (``<family>_<problem>.png``, and
+``work_precision.png`` with every problem, the chart the README shows) and tables
+answering, per family and problem:
+
+* for a target error, which method and step size reach it fastest on this machine;
+* what the next digit of accuracy costs (time to reach target/10 over time to reach
+  the target), and per method the cost per digit fitted over its sweep.
+
+A family benchmark's ``main(argv)`` returns the usual JSON document whose result
+records carry a method (``method``/``integrator``/``scheme``/``solver``), a step size
+(``dt``/``h``/``n``/...), an error (a key starting or ending with ``error``) and a
+wall time (``wall_s``/``time_s``/``wall_ms``/...); :func:`normalise` reads those.
+``--quick`` passes ``--quick`` to each family (small sweeps). ``--from-json`` re-renders
+the page from a saved ``results.json`` without running anything.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import io
+import json
+import math
+import os
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+from .common import environment, log, report
+
+FAMILIES = ("integrators", "rigid", "fem", "fluids")
+PAGE = "accuracy_vs_time.md"
+OVERVIEW = "work_precision.png"
+
+_METHOD_KEYS = ("method", "integrator", "scheme", "solver", "advection", "variant", "config", "name")
+_STEP_KEYS = ("dt", "dt_s", "h", "step_size", "dx", "n", "resolution", "grid", "cells", "substeps", "steps")
+_TIME_KEYS = (("wall_s", 1.0), ("time_s", 1.0), ("seconds", 1.0), ("wall_time_s", 1.0), ("run_s", 1.0),
+              ("elapsed_s", 1.0), ("best_s", 1.0), ("wall_ms", 1e-3), ("time_ms", 1e-3), ("ms", 1e-3))
+# extra options for --quick where a family benchmark also times something else (dropped
+# again if the family's command line does not know them)
+QUICK_EXTRA = {"rigid": ["--bodies", "16", "--steps", "20"]}
+_PROBLEM_KEYS = ("problem", "case", "scene", "test", "setup", "benchmark_case")
+
+
+# ------------------------------------------------------------------ normalise
+def _num(v) -> Optional[float]:
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f
+
+
+_ERROR_SUFFIXES = ("_rel", "_rad", "_abs", "_linf", "_l2")
+_NOT_ERRORS = {k for k, _ in _TIME_KEYS} | set(_STEP_KEYS) | {"compile_s"}
+
+
+def _error_key(rec) -> Optional[str]:
+    """The record's (primary) error: a key named ``error*``/``*error``/``*_err``, else the
+    first measure with an error-like unit suffix (``_rel``, ``_rad``, ``_abs``, ...)."""
+    def usable(k):
+        return isinstance(k, str) and k not in _NOT_ERRORS and (_num(rec[k]) is not None or rec[k] is None)
+    keys = [k for k in rec if usable(k) and (k.startswith("error") or k.endswith("error") or k.endswith("_err")
+                                             or k == "err" or k.startswith("err_"))]
+    if keys:
+        pref = [k for k in keys if k.startswith("error")]
+        return (pref or keys)[0]
+    keys = [k for k in rec if usable(k) and k.endswith(_ERROR_SUFFIXES)]
+    return keys[0] if keys else None
+
+
+def normalise(family: str, doc: Dict[str, Any]) -> List[Dict[str, Any]]:
+    """Work-precision records ``{family, problem, method, step_key, step, error,
+    error_key, wall_s}`` from a family benchmark's JSON document (others dropped)."""
+    out = []
+    for r in doc.get("results", []) or []:
+        if not isinstance(r, dict):
+            continue
+        ek = _error_key(r)
+        tk = next(((k, s) for k, s in _TIME_KEYS if _num(r.get(k)) is not None), None)
+        if ek is None or tk is None:
+            continue
+        mk = next((k for k in _METHOD_KEYS if k in r and isinstance(r[k], (str, int))), None)
+        sk = next((k for k in _STEP_KEYS if _num(r.get(k)) is not None), None)
+        pk = next((k for k in _PROBLEM_KEYS if k in r and isinstance(r[k], str)), None)
+        err = _num(r[ek])
+        if err is None:
+            err = float("inf")
+        out.append({"family": family, "problem": r[pk] if pk else family,
+                    "method": str(r[mk]) if mk else "default", "step_key": sk,
+                    "step": _num(r[sk]) if sk else None, "error": abs(err) if math.isfinite(err) else float("inf"),
+                    "error_key": ek, "wall_s": _num(r[tk[0]]) * tk[1]})
+    return out
+
+
+# ------------------------------------------------------------------ analysis
+def _fmt_step(rec):
+    if rec["step"] is None:
+        return "-"
+    k = rec["step_key"] or "step"
+    v = rec["step"]
+    return f"{k} = {v:.3g}" if not float(v).is_integer() or k.startswith("dt") else f"{k} = {int(v)}"
+
+
+def _unit(error_key: str) -> str:
+    for suf, u in (("_m", "m"), ("_rad", "rad"), ("_j", "J"), ("_rel", "relative"), ("_pa", "Pa"),
+                   ("_ms", "m/s")):
+        if error_key.lower().endswith(suf):
+            return u
+    return ""
+
+
+def fastest(recs, target: float):
+    """The fastest record whose error is <= target (None if none reaches it)."""
+    ok = [r for r in recs if r["error"] <= target]
+    return min(ok, key=lambda r: r["wall_s"]) if ok else None
+
+
+def targets_for(recs, max_rows: int = 6) -> List[float]:
+    """Decade targets 10^k between the worst finite error and the best one reached."""
+    errs = np.array([r["error"] for r in recs if math.isfinite(r["error"]) and r["error"] > 0])
+    if errs.size == 0:
+        return []
+    hi = math.floor(math.log10(errs.max()))
+    lo = math.ceil(math.log10(errs.min()))
+    ks = list(range(hi, lo - 1, -1))
+    if not ks:
+        ks = [math.ceil(math.log10(errs.min()))]
+    if len(ks) > max_rows:  # every other (third, ...) decade, from the coarsest
+        ks = ks[::-(-len(ks) // max_rows)]
+    return [10.0 ** k for k in ks]
+
+
+def cost_per_digit(recs) -> Optional[float]:
+    """Per method: the factor by which wall time grows per 10x smaller error, from a
+    least-squares fit of log10(time) against -log10(error) over its sweep (None if the
+    sweep does not improve the error)."""
+    pts = [(r["error"], r["wall_s"]) for r in recs if math.isfinite(r["error"]) and r["error"] > 0 and r["wall_s"] > 0]
+    if len(pts) < 2:
+        return None
+    e = -np.log10([p[0] for p in pts])
+    t = np.log10([p[1] for p in pts])
+    if np.ptp(e) < 0.3:
+        return None
+    slope = np.polyfit(e, t, 1)[0]
+    return float(10 ** slope)
+
+
+def observed_order(recs) -> Optional[float]:
+    """Slope of log error against log step over the sweep (dt-like steps only)."""
+    pts = [(r["step"], r["error"]) for r in recs if r["step"] and r["step"] > 0 and math.isfinite(r["error"])
+           and r["error"] > 0 and (r["step_key"] or "").startswith(("dt", "h", "step", "dx"))]
+    if len(pts) < 2 or np.ptp(np.log10([p[0] for p in pts])) < 0.2:
+        return None
+    return float(np.polyfit(np.log10([p[0] for p in pts]), np.log10([p[1] for p in pts]), 1)[0])
+
+
+def analyse(recs) -> Dict[str, Any]:
+    """Answer rows and per-method summaries for one (family, problem)."""
+    rows = []
+    for tgt in targets_for(recs):
+        a = fastest(recs, tgt)
+        b = fastest(recs, tgt / 10)
+        rows.append({"target_error": tgt,
+                     "method": a["method"] if a else None, "step": _fmt_step(a) if a else None,
+                     "wall_s": a["wall_s"] if a else None, "error": a["error"] if a else None,
+                     "next_digit_method": b["method"] if b else None,
+                     "next_digit_step": _fmt_step(b) if b else None,
+                     "next_digit_wall_s": b["wall_s"] if b else None,
+                     "next_digit_cost": (b["wall_s"] / a["wall_s"]) if (a and b and a["wall_s"] > 0) else None})
+    methods = []
+    for m in dict.fromkeys(r["method"] for r in recs):
+        rm = [r for r in recs if r["method"] == m]
+        fin = [r for r in rm if math.isfinite(r["error"])]
+        best = min(fin, key=lambda r: r["error"]) if fin else None
+        methods.append({"method": m, "runs": len(rm), "diverged": len(rm) - len(fin),
+                        "best_error": best["error"] if best else None, "best_step": _fmt_step(best) if best else None,
+                        "best_wall_s": best["wall_s"] if best else None,
+                        "cost_per_digit": cost_per_digit(rm), "order": observed_order(rm)})
+    return {"rows": rows, "methods": methods}
+
+
+# ------------------------------------------------------------------ running
+def _call_main(mod, tries):
+    """``mod.main(argv)`` for the first argv its command line accepts (argparse exits 2)."""
+    for k, argv in enumerate(tries):
+        try:
+            return mod.main(list(argv))
+        except SystemExit as e:
+            if e.code in (0, None) or k == len(tries) - 1:
+                raise
+            log(f"report: {mod.__name__} rejected {argv}; trying {tries[k + 1]}")
+    raise RuntimeError("unreachable")
+
+
+def run_family(name: str, quick: bool, bench_out: Path) -> Dict[str, Any]:
+    """Import and run ``jaxpba.bench.<name>``; returns ``{status, reason, doc, seconds}``."""
+    modname = f"jaxpba.bench.{name}"
+    try:
+        mod = importlib.import_module(modname)
+    except ModuleNotFoundError as e:
+        if e.name in (modname, f"jaxpba.bench.{name}"):
+            return {"status": "missing", "reason": f"no module {modname} yet"}
+        return {"status": "failed", "reason": f"import failed: {e}"}
+    except Exception as e:
+        return {"status": "failed", "reason": f"import failed: {type(e).__name__}: {e}"}
+    if not hasattr(mod, "main"):
+        return {"status": "failed", "reason": f"{modname} has no main(argv)"}
+    if quick:
+        tries = [["--quick"] + QUICK_EXTRA.get(name, []), ["--quick"], []]
+        tries = [t for k, t in enumerate(tries) if t not in tries[:k]]
+    else:
+        tries = [[]]
+    old = os.environ.get("JAXPBA_BENCH_OUT")
+    os.environ["JAXPBA_BENCH_OUT"] = str(bench_out / name)
+    t0 = time.perf_counter()
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # keep our stdout one JSON document
+            doc = _call_main(mod, tries)
+    except (Exception, SystemExit) as e:
+        log(traceback.format_exc())
+        return {"status": "failed", "reason": f"{type(e).__name__}: {str(e)[:200]}",
+                "seconds": time.perf_counter() - t0}
+    finally:
+        if old is None:
+            os.environ.pop("JAXPBA_BENCH_OUT", None)
+        else:
+            os.environ["JAXPBA_BENCH_OUT"] = old
+    return {"status": "ok", "doc": doc, "seconds": time.perf_counter() - t0}
+
+
+# ------------------------------------------------------------------ charts + page
+def _plot_problem(ax, recs, title):
+    errs_ok = [r for r in recs if math.isfinite(r["error"])]
+    for c, m in enumerate(dict.fromkeys(r["method"] for r in recs)):
+        rs = sorted([r for r in errs_ok if r["method"] == m], key=lambda r: r["wall_s"])
+        if not rs:
+            continue
+        ax.loglog([r["wall_s"] for r in rs], [max(r["error"], 1e-17) for r in rs], "o-", ms=4, lw=1.3,
+                  color=f"C{c % 10}", label=m)
+    # Pareto front: the fastest way to each error level
+    pts = sorted(errs_ok, key=lambda r: r["wall_s"])
+    front, best = [], float("inf")
+    for r in pts:
+        if r["error"] < best:
+            best = r["error"]
+            front.append(r)
+    if len(front) > 1:
+        ax.step([r["wall_s"] for r in front], [max(r["error"], 1e-17) for r in front], where="post", color="k",
+                lw=3, alpha=0.15, label="fastest to each error")
+    unit = _unit(recs[0]["error_key"]) if recs else ""
+    ax.set_xlabel("wall time [s]")
+    ax.set_ylabel(f"{recs[0]['error_key'] if recs else 'error'}" + (f" [{unit}]" if unit else ""))
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def _charts(groups, out: Path) -> Dict[str, str]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    files = {}
+    for (fam, prob), recs in groups.items():
+        fig = Figure(figsize=(5.2, 4.0), dpi=90)
+        FigureCanvasAgg(fig)
+        _plot_problem(fig.add_subplot(), recs, f"{fam}: {prob}")
+        fig.tight_layout()
+        name = f"{fam}_{prob}.png".replace(" ", "_").replace("/", "_")
+        fig.savefig(out / name)
+        files[(fam, prob)] = name
+    if groups:
+        n = len(groups)
+        nc = min(n, 3)
+        nr = -(-n // nc)
+        fig = Figure(figsize=(4.6 * nc, 3.8 * nr), dpi=80)
+        FigureCanvasAgg(fig)
+        for k, ((fam, prob), recs) in enumerate(groups.items()):
+            _plot_problem(fig.add_subplot(nr, nc, k + 1), recs, f"{fam}: {prob}")
+        fig.suptitle("Work-precision: error against wall time (lower left is better)")
+        fig.tight_layout()
+        fig.savefig(out / OVERVIEW)
+        files["overview"] = OVERVIEW
+    return files
+
+
+def _e(v):
+    return "-" if v is None else f"{v:.1e}"
+
+
+def _t(v):
+    if v is None:
+        return "-"
+    return f"{v * 1e3:.3g} ms" if v < 1 else f"{v:.3g} s"
+
+
+def _page(groups, analyses, status, charts, env, quick, elapsed) -> str:
+    L = ["# Accuracy against time", "",
+         f"Generated by `python -m jaxpba.bench report{' --quick' if quick else ''}` on "
+         f"{time.strftime('%Y-%m-%d %H:%M %Z')} ({env.get('device')}, {env.get('cpu_count')} CPU cores, "
+         f"jax {env.get('jax')}, x64 {env.get('x64')}); {elapsed:.0f} s in all. "
+         "Wall times are of compiled runs on this machine, so they answer *which method is cheapest here*; "
+         "rerun the command to answer it on yours.", "",
+         "For each problem: the fastest method and step size that reach a target error, and what the "
+         "next digit costs (the time to reach target/10, as a multiple of the time to reach the target). "
+         "Per method, *cost per digit* is the factor wall time grows by for each 10x smaller error, "
+         "fitted over its sweep; *order* is the fitted slope of log error against log step.", ""]
+    if OVERVIEW in charts.values():
+        L += [f"![work-precision]({OVERVIEW})", ""]
+    L += ["## Families", "", "| family | status | notes |", "|---|---|---|"]
+    for fam, st in status.items():
+        note = st.get("reason") or (f"{st.get('records', 0)} runs in {st.get('seconds', 0):.0f} s" if st["status"] == "ok" else "")
+        L.append(f"| {fam} | {st['status']} | {note} |")
+    L.append("")
+    for fam in status:
+        probs = [k for k in groups if k[0] == fam]
+        if not probs:
+            continue
+        L += [f"## {fam}", ""]
+        for key in probs:
+            prob = key[1]
+            a = analyses[key]
+            L += [f"### {prob}", ""]
+            if key in charts:
+                L += [f"![{fam} {prob}]({charts[key]})", ""]
+            unit = _unit(groups[key][0]["error_key"])
+            L += [f"Error: `{groups[key][0]['error_key']}`" + (f" [{unit}]" if unit else "") + ".", "",
+                  "| target error | fastest method | step | wall time | next digit: method, step | next digit costs |",
+                  "|---|---|---|---|---|---|"]
+            for r in a["rows"]:
+                nd = "not reached in this sweep" if r["next_digit_method"] is None else \
+                    f"{r['next_digit_method']}, {r['next_digit_step']} ({_t(r['next_digit_wall_s'])})"
+                cost = "-" if r["next_digit_cost"] is None else f"{r['next_digit_cost']:.2g}x"
+                L.append(f"| {_e(r['target_error'])} | {r['method'] or 'none'} | {r['step'] or '-'} | "
+                         f"{_t(r['wall_s'])} | {nd} | {cost} |")
+            L += ["", "| method | runs | diverged | best error (step, time) | cost per digit | order |",
+                  "|---|---|---|---|---|---|"]
+            for m in a["methods"]:
+                cpd = "-" if m["cost_per_digit"] is None else f"{m['cost_per_digit']:.2g}x"
+                order = "-" if m["order"] is None else f"{m['order']:.2f}"
+                L.append(f"| {m['method']} | {m['runs']} | {m['diverged']} | {_e(m['best_error'])} "
+                         f"({m['best_step'] or '-'}, {_t(m['best_wall_s'])}) | {cpd} | {order} |")
+            L.append("")
+    return "\n".join(L) + "\n"
+
+
+def build(records: List[Dict[str, Any]], status: Dict[str, Dict[str, Any]], out: Path, *, quick: bool,
+          env: Dict[str, Any], elapsed: float):
+    """Write the page, charts and ``results.json`` for normalised ``records``; returns
+    (answers, files)."""
+    out.mkdir(parents=True, exist_ok=True)
+    groups: Dict[tuple, List[Dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault((r["family"], r["problem"]), []).append(r)
+    analyses = {k: analyse(v) for k, v in groups.items()}
+    try:
+        charts = _charts(groups, out)
+    except ImportError:
+        log("report: matplotlib missing, no charts (pip install 'jaxpba[viz]')")
+        charts = {}
+    page = out / PAGE
+    page.write_text(_page(groups, analyses, status, charts, env, quick, elapsed))
+    res = out / "results.json"
+    res.write_text(json.dumps({"environment": env, "quick": quick, "status": status, "records": records},
+                              indent=1, default=float))
+    answers = []
+    for (fam, prob), a in analyses.items():
+        for r in a["rows"]:
+            answers.append({"family": fam, "problem": prob, **r})
+        for m in a["methods"]:
+            answers.append({"family": fam, "problem": prob, "summary": "method", **m})
+    files = [str(page), str(res)] + [str(out / f) for f in charts.values()]
+    return answers, files
+
+
+def main(argv):
+    ap = argparse.ArgumentParser(prog="python -m jaxpba.bench report")
+    ap.add_argument("--quick", action="store_true", help="small sweeps (passes --quick to each family)")
+    ap.add_argument("--out", default="docs/report", help="folder for the page and charts (default docs/report)")
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES), help=f"subset of {FAMILIES}")
+    ap.add_argument("--from-json", default=None, help="re-render from a results.json written earlier")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    t0 = time.perf_counter()
+    if a.from_json:
+        saved = json.loads(Path(a.from_json).read_text())
+        recs = [r for r in saved["records"] if r["family"] in a.families]
+        for r in recs:
+            r["error"] = float(r["error"])
+        status = {k: v for k, v in saved["status"].items() if k in a.families}
+        answers, files = build(recs, status, out, quick=saved.get("quick", a.quick),
+                               env=saved.get("environment", environment()), elapsed=0.0)
+        return report("report", answers, files=files, families=status)
+    records, status = [], {}
+    with tempfile.TemporaryDirectory(prefix="jaxpba_report_") as tmp:
+        for fam in a.families:
+            log(f"report: running family {fam}{' (quick)' if a.quick else ''}")
+            st = run_family(fam, a.quick, Path(tmp))
+            if st["status"] == "ok":
+                recs = normalise(fam, st.pop("doc"))
+                if recs:
+                    st["records"] = len(recs)
+                    records += recs
+                else:
+                    st = {"status": "failed", "reason": "no work-precision records (error + wall time) in its output",
+                          "seconds": st.get("seconds", 0)}
+            else:
+                log(f"report: skipping {fam}: {st.get('reason')}")
+            status[fam] = st
+    env = environment()  # after the families ran (they may switch on float64)
+    answers, files = build(records, status, out, quick=a.quick, env=env, elapsed=time.perf_counter() - t0)
+    log(f"report: wrote {files[0]}")
+    return report("report", answers, files=files, families=status)

@@ -1,0 +1,131 @@
+"""Analytic PSD projection of isotropic element Hessians (no batched LAPACK calls).
+
+For an isotropic energy density psi(F) = Psi(sigma) of the (rotation-variant) singular
+values, the Hessian d^2 psi / dF^2 block-diagonalises in the orthonormal basis
+``U B V^T`` (Teran et al. 2005; Smith et al. 2019):
+
+* scaling modes ``U diag(e) V^T``: the d x d Hessian ``A = d^2 Psi / d sigma^2``;
+* for each pair i < j, flip ``U (e_i e_j^T + e_j e_i^T) V^T / sqrt 2`` with eigenvalue
+  ``(Psi_i - Psi_j) / (sigma_i - sigma_j)`` (limit ``(A_ii + A_jj)/2 - A_ij`` when
+  sigma_i = sigma_j) and twist ``U (e_i e_j^T - e_j e_i^T) V^T / sqrt 2`` with
+  ``(Psi_i + Psi_j) / (sigma_i + sigma_j)`` (limit ``(A_ii + A_jj)/2 + A_ij``).
+
+Clamping these eigenvalues at 0 gives the PSD projection. The SVD here is a vectorised
+cyclic Jacobi eigen-solver on ``F^T F`` (fixed sweeps, all elements at once), which
+on XLA CPU is ~30x faster than batched ``jnp.linalg.svd``/``eigh`` of small matrices.
+"""
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["jacobi_eigh", "fast_svd_rv", "projected_hessian"]
+
+
+def jacobi_eigh(A, sweeps: int = 5):
+    """Eigen-decomposition of a batch (E, d, d) of symmetric matrices by cyclic Jacobi.
+
+    Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T`` (unsorted).
+    """
+    d = A.shape[-1]
+    Q = jnp.broadcast_to(jnp.eye(d, dtype=A.dtype), A.shape)
+    pairs = list(itertools.combinations(range(d), 2))
+    for _ in range(sweeps):
+        for p, q in pairs:
+            app, aqq, apq = A[:, p, p], A[:, q, q], A[:, p, q]
+            small = jnp.abs(apq) < 1e-30
+            tau = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
+            t = jnp.sign(tau) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
+            t = jnp.where(tau == 0, 1.0, t)
+            t = jnp.where(small, 0.0, t)
+            c = 1.0 / jnp.sqrt(1.0 + t * t)
+            s = t * c
+            # rotation J in the (p, q) plane: A <- J^T A J, Q <- Q J
+            J = jnp.broadcast_to(jnp.eye(d, dtype=A.dtype), A.shape)
+            J = J.at[:, p, p].set(c).at[:, q, q].set(c).at[:, p, q].set(s).at[:, q, p].set(-s)
+            A = jnp.swapaxes(J, 1, 2) @ A @ J
+            Q = Q @ J
+    return jnp.diagonal(A, axis1=1, axis2=2), Q
+
+
+def _cross(a, b):
+    return jnp.cross(a, b)
+
+
+def fast_svd_rv(F, sweeps: int = 5):
+    """Rotation-variant SVD of a batch (E, d, d), d in {2, 3}: ``F = U diag(s) V^T``.
+
+    U, V proper rotations; s sorted by decreasing magnitude, the last one negative for
+    inverted elements. Accurate to about ``eps * s_max^2 / s_min`` in the smallest value
+    (enough for projecting Hessians, not for energies).
+    """
+    E, d, _ = F.shape
+    w, V = jacobi_eigh(jnp.swapaxes(F, 1, 2) @ F, sweeps)
+    order = jnp.argsort(-w, axis=1)
+    w = jnp.take_along_axis(w, order, axis=1)
+    V = jnp.take_along_axis(V, order[:, None, :], axis=2)
+    V = V.at[:, :, -1].multiply(jnp.sign(jnp.linalg.det(V))[:, None])   # proper rotation
+    FV = F @ V                                                           # columns s_k u_k
+    eps = jnp.finfo(F.dtype).tiny ** 0.5
+    e = jnp.eye(d, dtype=F.dtype)
+    u1 = FV[:, :, 0]
+    n1 = jnp.linalg.norm(u1, axis=1, keepdims=True)
+    u1 = jnp.where(n1 > eps, u1 / jnp.where(n1 > eps, n1, 1.0), e[0])
+    if d == 2:
+        u2 = jnp.stack([-u1[:, 1], u1[:, 0]], -1)
+        U = jnp.stack([u1, u2], -1)
+    else:
+        u2 = FV[:, :, 1] - jnp.sum(FV[:, :, 1] * u1, 1, keepdims=True) * u1
+        n2 = jnp.linalg.norm(u2, axis=1, keepdims=True)
+        # fallback: any unit vector orthogonal to u1
+        alt = _cross(u1, jnp.where(jnp.abs(u1[:, :1]) < 0.9, e[0], e[1]))
+        alt = alt / jnp.linalg.norm(alt, axis=1, keepdims=True)
+        u2 = jnp.where(n2 > eps, u2 / jnp.where(n2 > eps, n2, 1.0), alt)
+        U = jnp.stack([u1, u2, _cross(u1, u2)], -1)
+    s = jnp.sum(U * FV, axis=1)        # s_k = u_k . F v_k (signed for the last)
+    return U, s, V
+
+
+def projected_hessian(psi, F, mu, lam, project: bool = True):
+    """(E, d^2, d^2) Hessians d^2 psi/dF^2 of an isotropic ``psi(F, mu, lam)`` (F row-major
+    flattened), eigenvalues clamped at 0 when ``project``. mu, lam: (E,)."""
+    E, d, _ = F.shape
+    U, s, V = fast_svd_rv(F)
+
+    def Psi(sig, m, l):
+        return psi(jnp.diag(sig), m, l)
+
+    g = jax.vmap(jax.grad(Psi))(s, mu, lam)                 # (E, d)
+    A = jax.vmap(jax.hessian(Psi))(s, mu, lam)              # (E, d, d)
+    clamp = (lambda z: jnp.maximum(z, 0.0)) if project else (lambda z: z)
+    wA, QA = jacobi_eigh(A, sweeps=5 if d == 3 else 1)
+    # scaling modes: D_k = U diag(QA[:, :, k]) V^T
+    modes, vals = [], []
+    for k in range(d):
+        Dk = jnp.einsum("eia,ea,eja->eij", U, QA[:, :, k], V)
+        modes.append(Dk.reshape(E, d * d))
+        vals.append(clamp(wA[:, k]))
+    tol = 1e3 * jnp.finfo(F.dtype).eps
+    r2 = 1.0 / jnp.sqrt(2.0)
+    for i, j in itertools.combinations(range(d), 2):
+        si, sj = s[:, i], s[:, j]
+        scale = jnp.maximum(1.0, jnp.maximum(jnp.abs(si), jnp.abs(sj)))
+        dm = si - sj
+        near = jnp.abs(dm) < tol * scale
+        avg = 0.5 * (A[:, i, i] + A[:, j, j])
+        flip = jnp.where(near, avg - A[:, i, j], (g[:, i] - g[:, j]) / jnp.where(near, 1.0, dm))
+        sp = si + sj
+        near_p = jnp.abs(sp) < tol * scale
+        twist = jnp.where(near_p, avg + A[:, i, j], (g[:, i] + g[:, j]) / jnp.where(near_p, 1.0, sp))
+        ui, uj, vi, vj = U[:, :, i], U[:, :, j], V[:, :, i], V[:, :, j]
+        Bij = ui[:, :, None] * vj[:, None, :]
+        Bji = uj[:, :, None] * vi[:, None, :]
+        modes.append(((Bij + Bji) * r2).reshape(E, d * d))
+        vals.append(clamp(flip))
+        modes.append(((Bij - Bji) * r2).reshape(E, d * d))
+        vals.append(clamp(twist))
+    Qm = jnp.stack(modes, -1)                               # (E, d^2, d^2)
+    lam_ = jnp.stack(vals, -1)                              # (E, d^2)
+    return (Qm * lam_[:, None, :]) @ jnp.swapaxes(Qm, 1, 2)

@@ -1,0 +1,169 @@
+"""Fitting: parameter recovery, constraints, sharing, gradient checks, long horizons, contact."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import jaxpba as jp
+from jaxpba import fit as F
+from jaxpba import gradcheck
+
+TRUE_KS = (30.0, 60.0, 15.0, 15.0)   # structural x, structural z, shear, shear (shared)
+DT, STEPS, EVERY = 2e-3, 100, 10
+
+
+def small_cloth(ks):
+    return jp.cloth(4, ks=list(ks), kd=0.05, dtype=np.float64)
+
+
+@pytest.fixture(scope="module")
+def cloth_problem():
+    true = small_cloth(TRUE_KS)
+    v0 = np.random.default_rng(0).normal(size=(16, 3)) * 0.05
+    target = jp.simulate(true, true.initial_state(v0), DT, STEPS, save_every=EVERY)
+    guess = small_cloth((75.0, 150.0, 40.0, 40.0))          # 2.5x off
+    return F.Problem.create(guess, guess.initial_state(v0),
+                            {"ks": F.param(lambda sc, st: sc.effects[0].ks, F.positive(), share=(0, 1, 2, 2))},
+                            loss=F.positions(target), dt=DT, steps=STEPS, save_every=EVERY)
+
+
+def test_recovers_group_spring_constants_within_1_percent(cloth_problem, capsys):
+    res = F.fit(cloth_problem, optax.lbfgs(), 25, print_every=10)
+    got = np.array([float(v) for v in res.values["ks"]])
+    np.testing.assert_allclose(got, [30.0, 60.0, 15.0], rtol=1e-2)
+    assert res.history.loss.shape == (25,) and res.history.grad_norm.shape == (25,)
+    assert res.history.loss[-1] < 1e-6 * res.history.loss[0]
+    np.testing.assert_allclose(res.history.params["ks"][0][0], 75.0)
+    # the fitted scene carries the shared values into all four lattice families
+    np.testing.assert_allclose([float(k) for k in res.scene.effects[0].ks], [got[0], got[1], got[2], got[2]])
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 4 and all("loss" in l and "|grad|" in l for l in lines)
+
+
+def test_autodiff_matches_finite_differences():
+    """Small damped chain under gravity; ks and kd per spring, initial velocities."""
+    sc = jp.chain(4, ks=np.array([40.0, 55.0, 70.0]), kd=np.array([0.1, 0.2, 0.3]), dtype=np.float64)
+    v0 = np.random.default_rng(1).normal(size=(4, 3)) * 0.3
+    tgt = jp.simulate(jp.chain(4, ks=50.0, kd=0.15, dtype=np.float64), sc.initial_state(v0), 2e-3, 150,
+                      save_every=10)
+    prob = F.Problem.create(sc, sc.initial_state(v0), {
+        "ks": F.param(lambda s, st: s.effects[0].ks, F.positive()),
+        "kd": F.param(lambda s, st: s.effects[0].kd, F.bounded(0.0, 1.0)),
+        "v0": F.param(lambda s, st: st.v)}, loss=F.positions(tgt), dt=2e-3, steps=150, save_every=10)
+    rep = gradcheck.check_problem(prob, rtol=1e-6, max_elements=32)
+    assert rep.ok, str(rep)
+    assert "OK" in str(rep) and len(rep.labels) == 3 + 3 + 12
+    rep_dirs = gradcheck.check_problem(prob, rtol=1e-6, max_elements=4, num_directions=3)
+    assert rep_dirs.ok and rep_dirs.labels == ["dir 0", "dir 1", "dir 2"], str(rep_dirs)
+
+
+def test_gradcheck_reports_a_wrong_gradient():
+    @jax.custom_vjp
+    def f(x):
+        return jnp.sum(x ** 2)
+    f.defvjp(lambda x: (f(x), x), lambda x, g: (3.0 * g * x,))     # wrong: should be 2x
+    rep = gradcheck.check_gradient(f, jnp.array([1.0, 2.0]))
+    assert not rep.ok and rep.max_rel_err > 0.1 and "FAIL" in str(rep)
+
+
+def test_constraints_round_trip_and_reject_infeasible_starts():
+    v = jnp.array([0.3, 2.0, 7.5])
+    for c in (F.positive(), F.bounded(0.1, 10.0), F.identity()):
+        np.testing.assert_allclose(c.forward(c.inverse(v)), v, rtol=1e-12)
+    np.testing.assert_allclose(F.clipped(0.0, 1.0).project(jnp.array([-1.0, 0.5, 3.0])), [0.0, 0.5, 1.0])
+    assert F.positive() == F.positive() and F.bounded(0, 1) == F.bounded(0, 1)
+    sc = jp.chain(3, ks=-1.0 + 2.0, gravity=None)
+    with pytest.raises(ValueError, match=r"params\['m'\]: positive\(\) needs values > 0"):
+        F.Problem.create(sc, sc.initial_state(), {"m": F.param(lambda s, st: st.v, F.positive())},
+                         loss=lambda tr: 0.0, dt=0.01, steps=1)
+    with pytest.raises(ValueError, match="strictly inside"):
+        F.Problem.create(sc, sc.initial_state(), {"k": F.param(lambda s, st: s.effects[0].ks, F.bounded(5, 9))},
+                         loss=lambda tr: 0.0, dt=0.01, steps=1)
+
+
+def test_selection_errors_name_the_parameter():
+    sc = jp.chain(3, gravity=None)
+    with pytest.raises(ValueError, match=r"params\['idx'\].*int.*only floating leaves"):
+        F.Problem.create(sc, sc.initial_state(), {"idx": F.param(lambda s, st: s.effects[0].i)},
+                         loss=lambda tr: 0.0, dt=0.01, steps=1)
+    with pytest.raises(ValueError, match=r"params\['b'\]: leaf .* also selected"):
+        F.Problem.create(sc, sc.initial_state(), {"a": F.param(lambda s, st: s.mass),
+                                                  "b": F.param(lambda s, st: s.mass)},
+                         loss=lambda tr: 0.0, dt=0.01, steps=1)
+    with pytest.raises(ValueError, match="one group id per selected leaf"):
+        F.Problem.create(sc, sc.initial_state(), {"m": F.param(lambda s, st: s.mass, share=(0, 1))},
+                         loss=lambda tr: 0.0, dt=0.01, steps=1)
+
+
+def test_element_sharing_and_apply():
+    sc = jp.chain(5, ks=np.array([10.0, 20.0, 30.0, 40.0]), gravity=None)
+    prob = F.Problem.create(sc, sc.initial_state(), {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive(),
+                                                                   share=[0, 0, 1, 1])},
+                            loss=lambda tr: jnp.sum(tr.final.x ** 2), dt=0.01, steps=2)
+    raw = prob.init_raw()
+    np.testing.assert_allclose(prob.values(raw)["ks"], [15.0, 35.0])
+    scene, _ = prob.apply({"ks": jnp.log(jnp.array([2.0, 3.0]))})
+    np.testing.assert_allclose(scene.effects[0].ks, [2.0, 2.0, 3.0, 3.0])
+
+
+def _bounce_problem(mode):
+    ground = jp.GroundPlane.create(restitution=0.7, friction=0.2, mode=mode)
+    sc = jp.Scene.create(np.array([[0.0, 0.3, 0.0]]), mass=0.5, effects=[jp.Gravity.create(dtype=np.float64)],
+                         colliders=[ground], dtype=np.float64)
+    st = sc.initial_state(np.array([[1.0, -1.0, 0.0]]))
+    if mode == "hard":
+        where = lambda s, st_: (s.colliders[0].restitution, st_.v)
+    else:
+        where = lambda s, st_: (s.effects[1].collider.stiffness, st_.v)
+    return F.Problem.create(sc, st, {"p": F.param(where)},
+                            loss=F.custom(lambda tr: jnp.sum(tr.final.x[:, :2]) + jnp.sum(tr.frames.x[:, 0, 1])),
+                            dt=2e-3, steps=300, save_every=10)
+
+
+@pytest.mark.parametrize("mode", ["hard", "penalty"])
+def test_gradients_through_contact_are_finite_and_nonzero(mode):
+    prob = _bounce_problem(mode)
+    g = jax.grad(prob.objective)(prob.init_raw())
+    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(g)]
+    assert all(np.all(np.isfinite(a)) for a in leaves)
+    assert abs(float(leaves[0])) > 0 and np.any(leaves[1] != 0)
+
+
+@pytest.fixture(scope="module")
+def long_chain():
+    true = jp.chain(4, ks=80.0, kd=0.1, dtype=np.float64)
+    target = jp.simulate(true, true.initial_state(), 1e-3, 10_000, save_every=100)
+    guess = jp.chain(4, ks=200.0, kd=0.1, dtype=np.float64)
+    return guess, target
+
+
+@pytest.mark.parametrize("window", [None, 2000])
+def test_gradient_through_10k_step_rollout_is_finite(long_chain, window):
+    guess, target = long_chain
+    prob = F.Problem.create(guess, guess.initial_state(),
+                            {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())},
+                            loss=F.positions(target), dt=1e-3, steps=10_000, save_every=100,
+                            checkpoint=True, window=window)
+    val, g = jax.jit(jax.value_and_grad(prob.objective))(prob.init_raw())
+    assert np.isfinite(float(val)) and np.isfinite(float(g["ks"])) and float(g["ks"]) != 0.0
+
+
+def test_truncated_window_rollout_matches_forward():
+    sc = jp.chain(3, dtype=np.float64)
+    full = jp.simulate(sc, sc.initial_state(), 1e-3, 40, save_every=5)
+    win = F.rollout(sc, sc.initial_state(), 1e-3, 40, save_every=5, window=10)
+    np.testing.assert_allclose(win.frames.x, full.frames.x, rtol=1e-13)
+    np.testing.assert_allclose(win.times, full.times, rtol=1e-13)
+    with pytest.raises(ValueError, match="window"):
+        F.rollout(sc, sc.initial_state(), 1e-3, 40, save_every=5, window=12)
+
+
+def test_clip_norm_bounds_the_update():
+    sc = jp.chain(3, ks=50.0, dtype=np.float64)
+    prob = F.Problem.create(sc, sc.initial_state(), {"ks": F.param(lambda s, st: s.effects[0].ks)},
+                            loss=F.final_state(jp.simulate(jp.chain(3, ks=20.0, dtype=np.float64),
+                                                           sc.initial_state(), 1e-3, 50)),
+                            dt=1e-3, steps=50)
+    res = F.fit(prob, optax.sgd(1e6), 1, clip_norm=1e-3)
+    assert abs(float(res.values["ks"]) - 50.0) <= 1e6 * 1e-3 * (1 + 1e-9)

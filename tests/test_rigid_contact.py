@@ -1,0 +1,115 @@
+"""Contact of rigid bodies with the ground and sphere colliders (impulse and penalty)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba
+import jaxpba.rigid as rb
+
+G = 9.8
+
+
+def test_box_dropped_on_ground_rests_on_a_face():
+    size = np.array([0.2, 0.3, 0.4])
+    scene = rb.make_scene([rb.box(size, density=500.0)], effects=[rb.Gravity()],
+                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.6))
+    q0 = rb.quat.from_axis_angle(jnp.array([1.0, 0.5, 0.2]), 0.7)[None]
+    s0 = scene.init_state(x=[[0.0, 0.6, 0.0]], q=q0, omega=[[2.0, -1.0, 3.0]], v=[[0.5, 0.0, 0.0]])
+    diag = jax.jit(lambda s: (scene.energy(s), scene.min_gap(s), jnp.sum(scene.kinetic_energy(s))))
+
+    @jax.jit
+    def roll(s):
+        traj = jaxpba.simulate(scene, s, 1e-3, 2500, save_every=10, save=diag)
+        return traj.frames, traj.final
+
+    (E, gap, ke), final = roll(s0)
+    E, gap, ke = map(np.asarray, (E, gap, ke))
+    assert E.max() <= E[0] + 1e-9                           # never gains energy
+    assert np.all(np.diff(E) <= 1e-9)                      # dissipates monotonically
+    assert gap.min() > -1e-6                               # does not sink
+    assert ke[-50:].max() < 1e-9                           # at rest, no jitter for the last 0.5 s
+    R = np.asarray(rb.quat.to_matrix(final.q)[0])
+    up = R.T @ np.array([0.0, 1.0, 0.0])                   # world up in the body frame
+    k = int(np.argmax(np.abs(up)))
+    assert abs(abs(up[k]) - 1) < 1e-6                      # a face is down
+    np.testing.assert_allclose(final.x[0, 1], size[k] / 2, atol=1e-6)
+
+
+def test_sphere_bounces_to_restitution_height():
+    e, h0, r = 0.6, 1.0, 0.1
+    scene = rb.make_scene([rb.sphere(r, density=1000.0)], effects=[rb.Gravity()],
+                          contact=rb.ImpulseContact((rb.Plane(),), restitution=e, friction=0.5, bounce_speed=0.05))
+    s0 = scene.init_state(x=[[0.0, h0 + r, 0.0]])
+    y = np.asarray(jax.jit(lambda s: jaxpba.simulate(scene, s, 1e-3, 1200, save=lambda s: s.x[0, 1]).frames)(s0)) - r
+    i = int(np.argmin(y[:600]))                             # first impact ~ 0.45 s
+    assert y[i] > -1e-9
+    np.testing.assert_allclose(y[i:].max(), e * e * h0, rtol=0.02)
+
+
+def test_sphere_collider_and_spin_transfer_with_friction():
+    # a ball rolling off a fixed sphere stays outside it; a spinning ball dropped on a
+    # rough ground picks up linear velocity from its spin (Coulomb friction)
+    obstacle = rb.SphereCollider(center=jnp.array([0.0, 0.0, 0.0]), radius=jnp.asarray(1.0))
+    scene = rb.make_scene([rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity()],
+                          contact=rb.ImpulseContact((rb.Plane(offset=jnp.asarray(-2.0)), obstacle),
+                                                    restitution=0.0, friction=0.8))
+    s0 = scene.init_state(x=[[0.35, 1.05, 0.0], [3.0, -1.8, 0.0]], omega=[[0.0, 0.0, 0.0], [0.0, 0.0, -20.0]])
+
+    @jax.jit
+    def roll(s):
+        tr = jaxpba.simulate(scene, s, 1e-3, 800, save_every=10)
+        return tr.frames.x, tr.final
+
+    xs, final = roll(s0)
+    d = np.linalg.norm(np.asarray(xs[:, 0]), axis=1)
+    assert d.min() > 1.1 - 1e-4                             # never inside the obstacle
+    assert float(final.x[0, 0]) > 0.6                       # rolled off to the side
+    v = np.asarray(scene.velocity(final))[1]
+    w = np.asarray(scene.omega(final))[1]
+    assert v[0] > 0.5                                       # spin turned into forward motion
+    np.testing.assert_allclose(v[0], -w[2] * 0.1, rtol=1e-3)  # rolling without slipping
+
+
+@pytest.fixture(scope="module")
+def penalty():
+    pc = rb.PenaltyContact((rb.Plane(),), stiffness=2e4, restitution=0.5, friction=0.5, smoothing=1e-3)
+    scene = rb.make_scene([rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity(), pc])
+
+    @jax.jit
+    def final_pose(scene, v0):
+        s = scene.init_state(x=[[0.0, 0.4, 0.0]], v=v0)
+        tr = jaxpba.simulate(scene, s, 5e-4, 1000, save=lambda s: s.x[0, 1])
+        return tr.final.x[0, 1] + tr.final.x[0, 0], tr.frames
+    return scene, final_pose
+
+
+def test_penalty_contact_bounce_and_gradients(penalty):
+    scene, final_pose = penalty
+    v0 = jnp.array([[0.3, -2.0, 0.0]])
+    _, y = final_pose(scene, v0)
+    y = np.asarray(y) - 0.1
+    i = int(np.argmin(y))
+    assert -0.03 < y[i] < 0                                  # soft: shallow penetration
+    vin = np.sqrt(2.0 ** 2 + 2 * G * 0.3)
+    np.testing.assert_allclose(y[i:].max(), (0.5 * vin) ** 2 / (2 * G), rtol=0.05)
+    loss = lambda sc, v: final_pose(sc, v)[0]
+    gs, gv = jax.grad(loss, argnums=(0, 1))(scene, v0)
+    assert np.all(np.isfinite(gv)) and np.isfinite(gs.effects[1].stiffness) and np.isfinite(gs.mass[0])
+    eps = 1e-6
+    for k in (0, 1):
+        dv = jnp.zeros_like(v0).at[0, k].set(eps)
+        fd = (loss(scene, v0 + dv) - loss(scene, v0 - dv)) / (2 * eps)
+        np.testing.assert_allclose(gv[0, k], fd, rtol=1e-4, atol=1e-8)
+    assert abs(float(gv[0, 1])) > 1e-3                       # useful: the bounce depends on v0
+
+
+def test_impulse_contact_vmapped_ensemble():
+    scene = rb.make_scene([rb.box((0.2, 0.2, 0.2), mass=1.0)], effects=[rb.Gravity()],
+                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.2, friction=0.5))
+    heights = jnp.array([0.3, 0.5, 0.8, 1.0])
+    s0 = scene.init_state(x=[[0.0, 0.5, 0.0]], omega=[[1.0, 2.0, 0.5]])
+    run = jax.jit(jax.vmap(lambda h: jaxpba.simulate(scene, s0.replace(x=s0.x.at[0, 1].set(h)), 2e-3, 800).final))
+    out = run(heights)
+    np.testing.assert_allclose(out.x[:, 0, 1], 0.1, atol=1e-5)
+    assert np.abs(np.asarray(out.P)).max() < 1e-6

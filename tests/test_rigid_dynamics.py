@@ -1,0 +1,136 @@
+"""Free rigid-body dynamics through jaxpba.simulate: conservation, the tennis-racket
+flip, free fall with spin, the explicit gyroscopic term gaining energy."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba
+import jaxpba.rigid as rb
+
+I0 = np.diag([1.0, 2.0, 3.0])          # asymmetric top, kg m^2
+
+
+@pytest.fixture(scope="module")
+def top():
+    return rb.make_scene([rb.custom(1.0, I0)])
+
+
+@pytest.fixture(scope="module")
+def run(top):
+    """Compiled rollouts shared by the tests: get(integrator, steps, save_every)(scene, state, dt)."""
+    cache = {}
+
+    def get(integrator, steps, save_every):
+        key = (integrator, steps, save_every)
+        if key not in cache:
+            cache[key] = jax.jit(lambda sc, s, dt: jaxpba.simulate(sc, s, dt, steps, integrator=integrator,
+                                                                   save_every=save_every))
+        return cache[key]
+    return get
+
+
+def test_torque_free_stable_step_conserves_L_and_energy(top, run):
+    # fast spin about the unstable middle axis: flips repeatedly (the hard case)
+    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
+    traj = run("stable", 10_000, 100)(top, s0, 1e-2)
+    L = np.asarray(traj.frames.L[:, 0])
+    rel = np.abs(L - L[0]).max() / np.linalg.norm(L[0])
+    assert rel < 1e-10
+    # L recomputed from orientation and body angular velocity: R I0 omega_b
+    Lb = jax.vmap(lambda s: jnp.einsum("ij,bj->bi", I0, top.body_omega(s)))(traj.frames)[:, 0]
+    Lw = jax.vmap(rb.quat.rotate)(traj.frames.q[:, 0], Lb)
+    assert np.abs(np.asarray(Lw) - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
+    E = np.asarray(jax.vmap(top.kinetic_energy)(traj.frames)[:, 0])
+    assert (E.max() - E[0]) / E[0] < 1e-12                 # not growing
+    assert abs(E[-1] - E[0]) / E[0] < 1e-12
+    qn = np.linalg.norm(np.asarray(traj.frames.q[:, 0]), axis=-1)
+    np.testing.assert_allclose(qn, 1.0, atol=1e-14)
+
+
+def test_explicit_gyroscopic_term_gains_energy(top, run):
+    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
+    exp_ = run("explicit", 1000, 100)(top, s0, 1e-2)
+    st = run("stable", 1000, 100)(top, s0, 1e-2)
+    E_exp = np.asarray(jax.vmap(top.kinetic_energy)(exp_.frames)[:, 0])
+    E_st = np.asarray(jax.vmap(top.kinetic_energy)(st.frames)[:, 0])
+    assert np.all(np.diff(E_exp) > 0)                       # monotone gain
+    assert E_exp[-1] / E_exp[0] > 1.5
+    assert abs(E_st[-1] / E_st[0] - 1) < 1e-12
+    L = np.asarray(exp_.frames.L[:, 0])
+    assert np.linalg.norm(L[-1] - L[0]) / np.linalg.norm(L[0]) > 0.1  # and loses L conservation
+
+
+def test_symplectic_euler_and_rk4_step_world_L(top, run):
+    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    for name in ("symplectic_euler", "rk4", "stable"):
+        traj = run(name, 1000, 100)(top, s0, 1e-2)
+        L = np.asarray(traj.frames.L[:, 0])
+        assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
+
+
+def test_rk4_and_stable_local_error_order(top, run):
+    # one-step (local) orientation error against 64 RK4 substeps: O(dt^5) and O(dt^3)
+    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    err = {name: [] for name in ("rk4", "stable")}
+    for dt in (0.2, 0.1):
+        ref = run("rk4", 64, 64)(top, s0, dt / 64).final.q
+        for name in err:
+            err[name].append(float(rb.quat.angle_between(run(name, 1, 1)(top, s0, dt).final.q, ref)[0]))
+    assert 25 < err["rk4"][0] / err["rk4"][1] < 40           # 2^5: 4th-order method
+    assert 6 < err["stable"][0] / err["stable"][1] < 10      # 2^3: 2nd order (implicit midpoint)
+
+
+def test_tennis_racket_flip_only_about_middle_axis():
+    eps = 0.1
+    scene = rb.make_scene([rb.custom(1.0, I0)] * 3)
+    w0 = np.array([[10.0, eps, eps], [eps, 10.0, eps], [eps, eps, 10.0]])
+    s0 = scene.init_state(x=np.zeros((3, 3)), omega=w0)
+    traj = jax.jit(lambda s: jaxpba.simulate(scene, s, 5e-3, 2000, save_every=10))(s0)
+    wb = np.asarray(jax.vmap(scene.body_omega)(traj.frames))  # (F, 3 bodies, 3)
+    ratio = np.stack([wb[:, k, k] / w0[k, k] for k in range(3)], axis=1)
+    assert ratio[:, 1].min() < -0.9                         # middle axis flips over
+    assert ratio[:, 0].min() > 0.95 and ratio[:, 2].min() > 0.95
+
+
+def test_free_fall_with_spin_parabola_and_constant_L():
+    g = np.array([0.0, -9.8, 0.0])
+    scene = rb.make_scene([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity()])
+    x0, v0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
+    s0 = scene.init_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
+    dt, n = 1e-2, 100
+    for name in ("stable", "rk4"):
+        traj = jax.jit(lambda s: jaxpba.simulate(scene, s, dt, n, integrator=name, save_every=10))(s0)
+        t = np.asarray(traj.times)[:, None]
+        exact = x0 + v0 * t + 0.5 * g * t ** 2
+        err = np.abs(np.asarray(traj.frames.x[:, 0]) - exact).max()
+        # rk4 integrates the quadratic exactly; kick-drift is off by g dt t / 2 exactly
+        bound = 1e-10 if name == "rk4" else 0.5 * 9.8 * dt * t.max() + 1e-10
+        assert err <= bound
+        L = np.asarray(traj.frames.L[:, 0])
+        np.testing.assert_allclose(L, np.broadcast_to(L[0], L.shape), rtol=0, atol=1e-12)
+
+
+def test_point_force_gives_torque_and_damping_decays():
+    f_pt = np.array([0.0, 2.0, 0.0])
+    r0 = np.array([0.5, 0.0, 0.0])
+    eff = rb.PointForce(body=(0,), point=jnp.asarray([r0]), fn=lambda t, p, v, prm: prm, params=jnp.asarray([f_pt]))
+    scene = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[eff, rb.Damping(linear=0.5, angular=2.0)])
+    s0 = scene.init_state(x=[[0.0, 0.0, 0.0]], v=[[1.0, 0.0, 0.0]], omega=[[0.0, 0.0, 1.0]])
+    f, tau = scene.wrench(s0)
+    np.testing.assert_allclose(f, [f_pt - 0.5 * np.array([1.0, 0, 0])], atol=1e-12)
+    np.testing.assert_allclose(tau, [np.cross(r0, f_pt) - 2.0 * np.asarray(s0.L[0])], atol=1e-12)
+    free = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[rb.Damping(linear=0.5, angular=2.0)])
+    out = jaxpba.simulate(free, s0, 1e-3, 1000).final
+    np.testing.assert_allclose(out.P, s0.P * (1 - 0.5e-3) ** 1000, rtol=1e-10)   # kick: (1 - c dt)^n
+    np.testing.assert_allclose(out.L, s0.L * (1 - 2e-3) ** 1000, rtol=1e-10)
+
+
+def test_vmap_over_scenes_and_no_unused_effects_in_jaxpr(top):
+    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    masses = jnp.array([[1.0], [2.0], [3.0]])
+    fn = jax.jit(jax.vmap(lambda m: jaxpba.simulate(top.replace(mass=m), s0.replace(P=s0.P + 1.0), 1e-2, 10).final.x))
+    x = np.asarray(fn(masses))
+    np.testing.assert_allclose(x[:, 0, 0], 0.1 / np.asarray(masses[:, 0]), rtol=1e-12)
+    text = str(jax.make_jaxpr(lambda s: top.step(s, 1e-2, "stable"))(s0))
+    assert "logistic" not in text and "scatter" not in text     # no contact, no spring code

@@ -1,0 +1,241 @@
+"""jaxpba.viz: every helper writes a non-empty file of the right type for each family,
+animations have the expected frame count (tiny hand-made trajectories, low dpi)."""
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba as jp
+
+viz = pytest.importorskip("jaxpba.viz")
+PIL = pytest.importorskip("PIL.Image")
+pytest.importorskip("matplotlib")
+
+GIF = (b"GIF87a", b"GIF89a")
+PNG = b"\x89PNG\r\n\x1a\n"
+SMALL = dict(dpi=40, figsize=(2.5, 2.5))
+
+
+def is_gif(p, frames=None):
+    data = open(p, "rb").read()
+    assert len(data) > 100 and data[:6] in GIF, f"{p}: not a GIF"
+    if frames is not None:
+        with PIL.open(p) as im:
+            assert im.n_frames == frames, f"{p}: {im.n_frames} frames, expected {frames}"
+
+
+def is_png(p):
+    data = open(p, "rb").read()
+    assert len(data) > 100 and data[:8] == PNG, f"{p}: not a PNG"
+
+
+def traj_of(frames, times):
+    final = jp.Trajectory(times=jnp.asarray(times), frames=frames, final=None, first_nonfinite=jnp.asarray(-1))
+    return final
+
+
+def stack(states):
+    import jax
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
+# --------------------------------------------------------------- particles
+@pytest.fixture(scope="module")
+def cloth():
+    scene = jp.cloth(3, layout="graph")
+    traj = jp.simulate(scene, scene.initial_state(), 1e-3, 40, save_every=10)  # 5 frames
+    return scene, traj
+
+
+def test_particles_arrays_2d_3d(tmp_path):
+    rng = np.random.default_rng(0)
+    x = rng.random((4, 6, 3))
+    e = np.array([[0, 1], [1, 2], [2, 3], [4, 5]])
+    is_gif(viz.animate_particles(x, tmp_path / "a.gif", edges=e, times=np.arange(4) * 0.1, trail=2, **SMALL), 4)
+    is_gif(viz.animate_particles(x, tmp_path / "b.gif", edges=e, view="3d", values=np.arange(6.0), **SMALL), 4)
+    is_gif(viz.animate_particles(x, tmp_path / "c.gif", max_frames=2, **SMALL), 2)
+    is_png(viz.animate_particles(x, tmp_path / "grid.png", edges=e, grid=3, **SMALL))
+    with pytest.raises(ValueError, match="edges: index out of range"):
+        viz.animate_particles(x, tmp_path / "d.gif", edges=[[0, 9]])
+    with pytest.raises(ValueError, match="unsupported suffix"):
+        viz.animate_particles(x, tmp_path / "d.avi")
+
+
+def test_gif_keeps_identical_frames(tmp_path):
+    x = np.zeros((3, 2, 3))  # the scene does not move: frames must not be merged
+    is_gif(viz.animate_particles(x, tmp_path / "still.gif", **SMALL), 3)
+
+
+def test_particle_scene_one_call(cloth, tmp_path):
+    scene, traj = cloth
+    F = traj.num_frames
+    assert viz.scene_kind(scene) == "particles"
+    assert viz.spring_edges(scene).shape == (scene.effects[0].i.shape[0], 2)
+    is_gif(viz.animate(scene, traj, tmp_path / "cloth.gif", **SMALL), F)
+    is_gif(viz.animate(scene, traj, tmp_path / "cloth2d.gif", view="2d", axes=(0, 1), **SMALL), F)
+    is_png(viz.frame_grid(scene, traj, tmp_path / "cloth.png", n=4, **SMALL))
+    fig = viz.plot_energy(scene, traj, tmp_path / "energy.png", dpi=40)
+    is_png(tmp_path / "energy.png")
+    assert len(fig.axes) >= 3  # energies, drift, momenta
+
+
+def test_lattice_springs_edges():
+    scene = jp.cloth(3)  # lattice layout
+    assert viz.spring_edges(scene).shape == (scene.effects[0].num_springs, 2)
+
+
+def test_diagnostics_dict(cloth, tmp_path):
+    scene, traj = cloth
+    d = jp.diagnostics(scene, traj)
+    viz.plot_diagnostics(d, tmp_path / "d.png", dpi=40)
+    is_png(tmp_path / "d.png")
+    viz.plot_diagnostics({"kinetic": np.ones(3)}, tmp_path / "k.svg")
+    assert (tmp_path / "k.svg").read_text().lstrip().startswith("<?xml")
+
+
+@pytest.mark.skipif(not viz.ffmpeg_available(), reason="ffmpeg not on PATH")
+def test_mp4(tmp_path):
+    p = viz.animate_particles(np.random.rand(3, 4, 3), tmp_path / "a.mp4", **SMALL)
+    assert open(p, "rb").read()[4:8] == b"ftyp"
+
+
+def test_mp4_without_ffmpeg_says_so(tmp_path, monkeypatch):
+    from jaxpba.viz import _backend
+    monkeypatch.setattr(_backend, "ffmpeg_available", lambda: False)
+    with pytest.raises(RuntimeError, match="ffmpeg"):
+        viz.animate_particles(np.random.rand(2, 4, 3), tmp_path / "a.mp4", **SMALL)
+
+
+def test_missing_matplotlib_hint(monkeypatch):
+    from jaxpba.viz import _backend
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(ImportError, match=r"pip install 'jaxpba\[viz\]'"):
+        _backend.matplotlib()
+
+
+# --------------------------------------------------------------- FEM
+@pytest.fixture(scope="module")
+def fem3():
+    fem = pytest.importorskip("jaxpba.fem")
+    mesh = fem.box(2, 1, 1, size=(0.2, 0.1, 0.1))
+    el = fem.Elastic.create(mesh, youngs=1e4, poisson=0.3, density=100.0)
+    X = np.asarray(mesh.rest)
+    scene = jp.Scene.create(X, mass=np.asarray(fem.lumped_mass(mesh, 100.0)), effects=[el])
+    bend = np.stack([X + np.array([0.0, 0.3 * k * X[:, 0].max() * 0.1, 0.0]) * X[:, :1] for k in range(4)])
+    frames = jp.ParticleState(x=jnp.asarray(bend), v=jnp.zeros_like(jnp.asarray(bend)), t=jnp.arange(4) * 0.1,
+                              attrs={})
+    return scene, traj_of(frames, np.arange(4) * 0.1), mesh
+
+
+def test_fem_mesh_3d(fem3, tmp_path):
+    scene, traj, mesh = fem3
+    assert viz.scene_kind(scene) == "fem"
+    vals = viz.fem_element_values(scene, traj, "energy_density")
+    assert vals.shape == (4, mesh.num_elements) and np.all(vals[0] < 1e-9) and vals[-1].max() > 0
+    is_gif(viz.animate(scene, traj, tmp_path / "fem.gif", **SMALL), 4)
+    is_gif(viz.animate(scene, traj, tmp_path / "fem_s.gif", quantity="stress", **SMALL), 4)
+    is_png(viz.frame_grid(scene, traj, tmp_path / "fem.png", n=2, **SMALL))
+    is_png(viz.plot_energy(scene, traj, tmp_path / "fem_e.png", dpi=40) and tmp_path / "fem_e.png")
+    faces, owner = viz.boundary_faces(mesh.elements)
+    assert faces.shape == (2 * 2 * (2 * 1 + 2 * 1 + 1 * 1), 3) and owner.max() < mesh.num_elements
+
+
+def test_fem_mesh_2d_arrays(tmp_path):
+    fem = pytest.importorskip("jaxpba.fem")
+    mesh = fem.rectangle(3, 1)
+    X = np.asarray(mesh.embed())
+    frames = np.stack([X, X * 1.01, X * 1.02])
+    values = np.random.rand(3, mesh.num_elements)
+    is_gif(viz.animate_mesh(frames, mesh.elements, tmp_path / "m.gif", values=values, label="psi", **SMALL), 3)
+    is_gif(viz.animate_mesh(frames[..., :2], mesh.elements, tmp_path / "v.gif",
+                            values=np.random.rand(3, X.shape[0]), log=True, **SMALL), 3)
+
+
+# --------------------------------------------------------------- rigid
+@pytest.fixture(scope="module")
+def rigid():
+    rb = pytest.importorskip("jaxpba.rigid")
+    scene = rb.make_scene([rb.box((0.2, 0.4, 0.6), density=500.0), rb.sphere(0.2, density=500.0)],
+                          effects=[rb.Gravity()])
+    s0 = scene.init_state(x=[[0.0, 1.0, 0.0], [1.0, 1.5, 0.0]], omega=[[1.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
+    states = []
+    for k in range(3):
+        ang = 0.3 * k
+        q = jnp.asarray([[np.cos(ang), np.sin(ang), 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
+        states.append(s0.replace(x=s0.x + 0.1 * k, q=q, t=jnp.asarray(0.1 * k)))
+    return scene, traj_of(stack(states), np.arange(3) * 0.1)
+
+
+def test_rigid(rigid, tmp_path):
+    scene, traj = rigid
+    assert viz.scene_kind(scene) == "rigid"
+    shapes = viz.rigid_shapes(scene)
+    assert len(shapes) == 2 and shapes[0][0].shape == (8, 3) and shapes[0][1].shape == (12, 3)
+    is_gif(viz.animate(scene, traj, tmp_path / "rigid.gif", **SMALL), 3)
+    is_png(viz.frame_grid(scene, traj, tmp_path / "rigid.png", n=3, **SMALL))
+    viz.plot_energy(scene, traj, tmp_path / "rigid_e.png", dpi=40)
+    is_png(tmp_path / "rigid_e.png")
+    # array level: boxes by size
+    x = np.zeros((2, 1, 3))
+    q = np.tile([1.0, 0, 0, 0], (2, 1, 1))
+    is_gif(viz.animate_rigid(x, q, (1.0, 2.0, 3.0), tmp_path / "box.gif", up="z", **SMALL), 2)
+
+
+def test_quat_to_matrix():
+    R = viz.quat_to_matrix([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])  # 90 deg about z
+    np.testing.assert_allclose(R @ [1.0, 0, 0], [0.0, 1.0, 0.0], atol=1e-12)
+
+
+# --------------------------------------------------------------- fluids
+@pytest.fixture(scope="module")
+def fluid():
+    fl = pytest.importorskip("jaxpba.fluids")
+    scene = fl.FluidScene.create((8, 8), size=1.0, bc="wall", obstacle_sdf=lambda x, y: np.hypot(x - 0.5, y - 0.5) - 0.15)
+    rng = np.random.default_rng(1)
+    s0 = scene.initial_state(scalars={"density": np.zeros((8, 8))}, tracers=rng.random((10, 2)))
+    states = [s0.replace(velocity=tuple(jnp.asarray(rng.standard_normal((8, 8))) for _ in range(2)),
+                         scalars={"density": jnp.asarray(rng.random((8, 8)))},
+                         tracers=jnp.asarray(rng.random((10, 2))), t=jnp.asarray(0.1 * k)) for k in range(3)]
+    return scene, traj_of(stack(states), np.arange(3) * 0.1)
+
+
+@pytest.mark.parametrize("quantity", ["vorticity", "speed", "density"])
+def test_fluid(fluid, quantity, tmp_path):
+    scene, traj = fluid
+    assert viz.scene_kind(scene) == "fluid"
+    is_gif(viz.animate(scene, traj, tmp_path / f"{quantity}.gif", quantity=quantity, **SMALL), 3)
+
+
+def test_fluid_grid_energy_field_arrays(fluid, tmp_path):
+    scene, traj = fluid
+    is_png(viz.frame_grid(scene, traj, tmp_path / "f.png", n=3, **SMALL))
+    viz.plot_energy(scene, traj, tmp_path / "fe.png", dpi=40)
+    is_png(tmp_path / "fe.png")
+    is_gif(viz.animate_field(np.random.rand(2, 5, 4), tmp_path / "a.gif", symmetric=True,
+                             tracers=np.random.rand(2, 3, 2) * 4, **SMALL), 2)
+
+
+# --------------------------------------------------------------- fitting
+def test_fit_history_forms(tmp_path):
+    it = np.arange(6)
+    params = [{"ks": 10.0 + k, "kd": np.array([0.1, 0.2]) * k} for k in it]
+    hist = {"loss": np.exp(-it.astype(float)), "grad_norm": np.exp(-0.5 * it), "params": params}
+    viz.plot_fit_history(hist, tmp_path / "h.png", target_params={"ks": 15.0, "kd": np.array([0.5, 1.0])}, dpi=40)
+    is_png(tmp_path / "h.png")
+    records = [{"step": int(k), "loss": float(np.exp(-k)), "grad_norm": 1.0 / (k + 1)} for k in it]
+    viz.plot_fit_history(records, tmp_path / "r.png", dpi=40)
+    is_png(tmp_path / "r.png")
+    viz.plot_parameters(hist, tmp_path / "p.png", dpi=40)
+    is_png(tmp_path / "p.png")
+    series = viz.flatten_params(params)
+    assert set(series) == {"ks", "kd[0]", "kd[1]"} and series["ks"].shape == (6,)
+    with pytest.raises(ValueError, match="no 'loss'"):
+        viz.plot_fit_history({"params": params})
+
+
+def test_trajectory_fit(tmp_path):
+    t = np.linspace(0, 1, 5)
+    target = np.stack([np.stack([t, -t ** 2, 0 * t], -1)] * 3, 1)  # (F, N, 3)
+    viz.plot_trajectory_fit(target, target + 0.01, tmp_path / "tf.png", times=t, initial=target + 0.1, dpi=40)
+    is_png(tmp_path / "tf.png")
