@@ -297,9 +297,8 @@ def fit(problems, optimizer, iterations: int, *, clip_norm: Optional[float] = No
     out = out or sys.stdout
     B = size(problems)
     init_fn, step_fn = _fit.make_step(optimizer, clip_norm=clip_norm)
-    init = jax.jit(jax.vmap(init_fn))
-    step = jax.jit(jax.vmap(step_fn))
-    raw, opt_state = init(problems)
+    step = _compiled_vmapped_step(step_fn)
+    raw, opt_state = jax.vmap(init_fn)(problems)
     losses, gnorms, params = [], [], []
     t0 = time.perf_counter()
     for k in range(int(iterations)):
@@ -314,10 +313,18 @@ def fit(problems, optimizer, iterations: int, *, clip_norm: Optional[float] = No
         if print_every and (k % print_every == 0 or k == iterations - 1):
             print(f"iter {k:5d}  loss mean {val.mean():.6e} max {val.max():.6e}  |grad| max {gnorm.max():.3e}  "
                   f"({B} members, {time.perf_counter() - t0:.1f} s)", file=out, flush=True)
-    final = jax.jit(jax.vmap(lambda p, r: p.objective(r)))(problems, raw)
-    scene, state = jax.vmap(lambda p, r: p.apply(r))(problems, raw)
+    final, values, (scene, state) = _finish(problems, raw)
     ph = jax.tree_util.tree_map(lambda *a: np.stack(a), *params) if params else {}
     hist = _fit.History(np.asarray(losses), np.asarray(gnorms), ph)
-    return _fit.FitResult(raw=raw, values=jax.vmap(lambda p, r: p.values(r))(problems, raw), scene=scene,
-                          state=state, loss=np.asarray(final), opt_state=opt_state, iteration=int(iterations),
-                          history=hist)
+    return _fit.FitResult(raw=raw, values=values, scene=scene, state=state, loss=np.asarray(final),
+                          opt_state=opt_state, iteration=int(iterations), history=hist)
+
+
+def _compiled_vmapped_step(step_fn):
+    return jax.jit(jax.vmap(step_fn))
+
+
+@jax.jit
+@jax.vmap
+def _finish(problem, raw):
+    return problem.objective(raw), problem.values(raw), problem.apply(raw)

@@ -697,11 +697,6 @@ def _compiled_step(optimizer, clip_norm):
     return init_fn, jax.jit(step_fn)
 
 
-@jax.jit
-def _objective(problem, raw):
-    return problem.objective(raw)
-
-
 def fit(problem: Problem, optimizer, iterations: int, *, clip_norm: Optional[float] = None,
         print_every: int = 0, save_path=None, save_every: int = 0, resume_from=None,
         callback: Optional[Callable] = None, out=None) -> FitResult:
@@ -754,7 +749,9 @@ def fit(problem: Problem, optimizer, iterations: int, *, clip_norm: Optional[flo
     it = max(start, int(iterations))
     if save_path is not None:
         save_fit_state(save_path, raw, opt_state, it, hist)
-    final_loss = float(_objective(problem, raw))
+    # the loss at the final parameters from the compiled step itself (its update is discarded):
+    # no second compilation for a forward-only objective
+    final_loss = float(step(problem, raw, opt_state)[2])
     scene, state = problem.apply(raw)
     if hist["params"]:
         params_hist = jax.tree_util.tree_map(lambda *a: np.stack(a), *hist["params"])

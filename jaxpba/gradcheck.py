@@ -16,6 +16,8 @@ directions (``num_directions``), comparing ``grad . u`` with the central differe
 """
 from __future__ import annotations
 
+import functools
+
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
@@ -71,7 +73,7 @@ def _need_x64():
                            "at start-up (or set JAX_ENABLE_X64=1)")
 
 
-def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-5, rtol: float = 1e-6, atol: float = 0.0,
+def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-3, order: int = 4, rtol: float = 1e-6, atol: float = 0.0,
                    max_elements: int = 32, num_directions: int = 8, seed: int = 0,
                    jit: bool = True) -> GradCheckReport:
     """Compare ``jax.grad(f)(params)`` with central differences ``(f(p + h u) - f(p - h u)) / 2h``.
@@ -80,6 +82,9 @@ def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-5, rtol: flo
       f: ``f(params, *args) -> scalar``; params: a pytree of floating arrays (converted
         to float64); args: further arguments passed to ``f`` (not differentiated; passed
         to the jitted function as arguments, so large scenes are not compiled in as constants).
+      order: 2 (``(f(p+h) - f(p-h)) / 2h``) or 4 (default: ``(8 (f(p+h) - f(p-h)) -
+        (f(p+2h) - f(p-2h))) / 12h``; truncation error O(h^4), so a larger step keeps
+        round-off of long rollouts small).
       eps: relative step: ``h = eps * max(1, |p_i|)`` per element, ``eps * max(1, |p|_inf)``
         along directions.
       rtol: pass if every ``rel_err <= rtol``. atol: absolute floor of the denominator
@@ -88,14 +93,17 @@ def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-5, rtol: flo
         ``num_directions`` random unit directions (seeded by ``seed``).
     """
     _need_x64()
+    if order not in (2, 4):
+        raise ValueError(f"order: 2 or 4, got {order}")
     params = to_float64(params)
     flat, unravel = jax.flatten_util.ravel_pytree(params)
-    fa = lambda z, a: f(unravel(z), *a)
-    ga = jax.value_and_grad(fa)
     if jit:
-        fa, ga = jax.jit(fa), jax.jit(ga)
-    fn = lambda z: fa(z, args)
-    value, g = ga(flat, args)
+        jf, jvg = _compiled(f)
+    else:
+        jf, jvg = f, jax.value_and_grad(f)
+    fn = lambda z: jf(unravel(z), *args)
+    value, g = jvg(params, *args)
+    g = jax.flatten_util.ravel_pytree(g)[0]
     value, g = float(value), np.asarray(g)
     z0 = np.asarray(flat)
     n = z0.size
@@ -117,9 +125,12 @@ def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-5, rtol: flo
     ad = dirs @ g
     fd = np.empty(len(dirs))
     for k, (u, h) in enumerate(zip(dirs, steps)):
-        fp = float(fn(jnp.asarray(z0 + h * u)))
-        fm = float(fn(jnp.asarray(z0 - h * u)))
-        fd[k] = (fp - fm) / (2 * h)
+        d1 = float(fn(jnp.asarray(z0 + h * u))) - float(fn(jnp.asarray(z0 - h * u)))
+        if order == 2:
+            fd[k] = d1 / (2 * h)
+        else:
+            d2 = float(fn(jnp.asarray(z0 + 2 * h * u))) - float(fn(jnp.asarray(z0 - 2 * h * u)))
+            fd[k] = (8 * d1 - d2) / (12 * h)
     abs_err = np.abs(ad - fd)
     denom = np.maximum(np.maximum(np.abs(ad), np.abs(fd)), atol)
     rel = np.where(denom > 0, abs_err / np.where(denom > 0, denom, 1.0), 0.0)
@@ -128,9 +139,19 @@ def check_gradient(f: Callable, params: Any, *args, eps: float = 1e-5, rtol: flo
     return GradCheckReport(labels, ad, fd, abs_err, rel, worst, float(rtol), ok, value, float(eps))
 
 
+@functools.lru_cache(maxsize=32)
+def _compiled(f):
+    """Jitted f and value_and_grad(f), cached per function (repeated checks reuse them)."""
+    return jax.jit(f), jax.jit(jax.value_and_grad(f))
+
+
+def _problem_objective(raw, problem):
+    return problem.objective(raw)
+
+
 def check_problem(problem, raw: Optional[Any] = None, **kw) -> GradCheckReport:
     """:func:`check_gradient` of a :class:`jaxpba.fit.Problem`'s objective (float64)
     with respect to its raw parameters (default: the problem's starting values)."""
     problem = to_float64(problem)
     raw = problem.init_raw() if raw is None else to_float64(raw)
-    return check_gradient(lambda r, p: p.objective(r), raw, problem, **kw)
+    return check_gradient(_problem_objective, raw, problem, **kw)

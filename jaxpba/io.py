@@ -26,11 +26,10 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import re
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
@@ -116,13 +115,19 @@ def _import(spec: str):
         return None
 
 
+def _jax_keeps(dtype) -> bool:
+    """Whether jax stores ``dtype`` exactly (64-bit types need ``jax_enable_x64``)."""
+    import jax
+    return np.dtype(dtype).itemsize < 8 or bool(jax.config.jax_enable_x64)
+
+
 def _decode(spec, arrays, as_jax: bool):
     t = spec["type"]
     if t == "none":
         return None
     if t == "array":
         a = arrays[spec["name"]]
-        if as_jax or (as_jax is None and spec.get("jax")):
+        if as_jax or (as_jax is None and spec.get("jax") and _jax_keeps(a.dtype)):
             import jax.numpy as jnp
             return jnp.asarray(a)
         return a
@@ -191,7 +196,9 @@ def load_npz(path, like=None, *, as_jax: Optional[bool] = None):
     Args:
       like: optional template pytree with the same structure (then its treedef is used,
         so any registered pytree type comes back, leaf order as ``jax.tree_util``).
-      as_jax: leaves as jax arrays (True), numpy (False), or as they were saved (None).
+      as_jax: leaves as jax arrays (True), numpy (False), or as they were saved (None;
+        64-bit arrays stay numpy when jax runs without ``jax_enable_x64``, so no value
+        is silently rounded).
 
     jaxpba dataclasses (Trajectory, ParticleState, RigidState, FluidState, ...) are
     rebuilt by class; other classes come back as dicts of their fields. A plain ``.npz``

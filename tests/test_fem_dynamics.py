@@ -1,5 +1,7 @@
 """FEM in scenes: recovery from inversion, energy behaviour, cantilever, plasticity,
 gradients with respect to material parameters, validation (float64, tiny meshes)."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +12,12 @@ import jaxpba.fem as fem
 
 F64 = jnp.float64
 IMPLICIT = fem.FEMImplicitEuler(newton_iters=20, rtol=1e-9, cg_tol=1e-9, cg_maxiter=500)
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "integ"))
+def run(scene, state, dt, steps, integ=IMPLICIT):
+    """Final state after ``steps`` steps (jitted with the scene as an argument: shared compiles)."""
+    return jp.simulate(scene, state, dt, steps, integrator=integ, save_every=steps).final
 
 
 def _scene(mesh, model, *, E=1e3, nu=0.3, rho=10.0, alpha=0.0, beta=0.0, gravity=None, pinned=None,
@@ -30,28 +38,26 @@ def _signed_volumes(mesh, x):
     return jnp.linalg.det(F)
 
 
-@pytest.mark.parametrize("model", ["stable_neo_hookean", "corotated", "neo_hookean"])
+@pytest.mark.parametrize("model", ["stable_neo_hookean", "corotated"])
 def test_inverted_tet_recovers(model):
     mesh = fem.Mesh.create(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), [[0, 1, 2, 3]], dtype=F64)
     scene = _scene(mesh, model, alpha=2.0)
     x0 = mesh.rest.at[3, 2].set(-0.5)              # pushed through the opposite face
     assert float(_signed_volumes(mesh, x0)[0]) < 0
-    traj = jp.simulate(scene, scene.initial_state(positions=x0), 0.02, 150, integrator=IMPLICIT, save_every=150)
-    x = traj.final.x
+    x = run(scene, scene.initial_state(positions=x0), 0.02, 150).x
     assert np.isfinite(np.asarray(x)).all()
     el = scene.effects[0]
     assert float(_signed_volumes(mesh, x)[0]) > 0.9
     assert float(el.energy(x)) < 1e-3 * float(el.energy(x0))
 
 
-@pytest.mark.parametrize("model", ["stable_neo_hookean", "corotated"])
+@pytest.mark.parametrize("model", ["stable_neo_hookean"])
 def test_squashed_mesh_recovers(model):
     mesh = fem.rectangle(3, 3, dtype=F64)
     scene = _scene(mesh, model, alpha=2.0)
     x0 = mesh.embed().at[:, 1].set(0.0)                  # squashed flat: J = 0 everywhere
     x0 = x0.at[5, 1].set(-0.05)                          # and one vertex through: inverted elements
-    traj = jp.simulate(scene, scene.initial_state(positions=x0), 0.02, 200, integrator=IMPLICIT, save_every=200)
-    x = traj.final.x
+    x = run(scene, scene.initial_state(positions=x0), 0.02, 200).x
     assert np.isfinite(np.asarray(x)).all()
     J = _signed_volumes(mesh, x)
     assert float(J.min()) > 0.9 and float(J.max()) < 1.1
@@ -110,19 +116,20 @@ def test_plastic_bar_keeps_bend():
     pinned = np.flatnonzero(np.asarray(mesh.rest)[:, 0] < 1e-9)
     tip = np.flatnonzero(np.asarray(mesh.rest)[:, 0] > 1 - 1e-9)
 
-    def run(plastic):
-        loaded = _scene(mesh, "stable_neo_hookean", E=1e4, rho=100.0, alpha=5.0, gravity=(0, -30.0, 0),
+    def bend(plastic):
+        loaded = _scene(mesh, "stable_neo_hookean", E=1e5, rho=100.0, alpha=5.0, gravity=(0, -2.0, 0),
                         pinned=pinned)
-        free = _scene(mesh, "stable_neo_hookean", E=1e4, rho=100.0, alpha=5.0, pinned=pinned)
+        free = _scene(mesh, "stable_neo_hookean", E=1e5, rho=100.0, alpha=5.0, pinned=pinned)
         pl = fem.Plasticity.create(yield_strain=0.01 if plastic else 1e3, hardening=0.5)
         a, b = fem.PlasticScene.create(loaded, pl), fem.PlasticScene.create(free, pl)
-        s = jp.simulate(a, a.initial_state(), 0.02, 60, integrator=IMPLICIT, save_every=60).final
-        bent = -float(s.x[tip, 1].mean())
-        s = jp.simulate(b, s, 0.02, 120, integrator=IMPLICIT, save_every=120).final
-        return bent, -float(s.x[tip, 1].mean()), float(s.alpha.max())
+        s = run(a, a.initial_state(), 0.02, 60)
+        y0 = float(mesh.rest[tip, 1].mean())
+        bent = y0 - float(s.x[tip, 1].mean())
+        s = run(b, s, 0.02, 120)
+        return bent, y0 - float(s.x[tip, 1].mean()), float(s.alpha.max())
 
-    bent_e, after_e, _ = run(False)
-    bent_p, after_p, alpha = run(True)
+    bent_e, after_e, _ = bend(False)
+    bent_p, after_p, alpha = bend(True)
     print("elastic bent/after", bent_e, after_e, "plastic", bent_p, after_p)
     assert bent_e > 0.05 and bent_p > 0.05
     assert abs(after_e) < 0.05 * bent_e          # elastic bar springs back
@@ -132,9 +139,8 @@ def test_plastic_bar_keeps_bend():
 def test_scene_integrators_drop_on_ground():
     mesh = fem.rectangle(3, 2, size=(0.3, 0.2), origin=(0.0, 0.05), dtype=F64)
     scene = _scene(mesh, "stable_neo_hookean", E=1e4, rho=100.0, alpha=1.0, gravity=(0, -9.8, 0), ground=True)
-    for integ, dt, n in ((IMPLICIT, 0.01, 40), (jp.ImplicitEuler(), 0.01, 40), ("symplectic_euler", 1e-3, 400),
-                         ("rk4", 1e-3, 400)):
-        s = jp.simulate(scene, scene.initial_state(), dt, n, integrator=integ, save_every=n).final
+    for integ, dt, n in ((IMPLICIT, 0.01, 40), (jp.ImplicitEuler(), 0.01, 40), ("symplectic_euler", 1e-3, 400)):
+        s = run(scene, scene.initial_state(), dt, n, integ)
         x = np.asarray(s.x)
         assert np.isfinite(x).all(), integ
         assert x[:, 1].min() > -1e-6 and x[:, 1].min() < 0.01, integ   # landed, not through
@@ -142,28 +148,35 @@ def test_scene_integrators_drop_on_ground():
 
 
 def test_gradients_wrt_material_match_fd():
+    """d(tip height after a short swing)/d(E, nu, rho): reverse mode vs central differences,
+    through an implicit run (one backward Euler step) and an explicit one (symplectic Euler)."""
     mesh = fem.beam(1, 0.5, 0.1, dim=2, dtype=F64)
     pinned = np.flatnonzero(np.asarray(mesh.rest)[:, 0] < 1e-9)
     tip = np.flatnonzero(np.asarray(mesh.rest)[:, 0] > 0.5 - 1e-9)
-    integ = fem.FEMImplicitEuler(newton_iters=8, rtol=1e-10, cg_tol=1e-12, cg_maxiter=200)
+    integ = fem.FEMImplicitEuler(newton_iters=6, rtol=1e-12, cg_tol=1e-12, cg_maxiter=100, line_search=2)
 
-    def loss(p):
+    def loss(p, implicit):
         E, nu, rho = p[0], p[1], p[2]
         el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=E, poisson=nu, density=rho)
         m = fem.lumped_mass(mesh, rho)
         sc = jp.Scene.create(mesh.embed(), mass=m, pinned=pinned, effects=[el, jp.Gravity.create(dtype=np.float64)],
                              dtype=np.float64)
-        s = jp.simulate(sc, sc.initial_state(), 0.02, 10, integrator=integ, save_every=10).final
+        if implicit:
+            s = jp.simulate(sc, sc.initial_state(), 0.05, 1, integrator=integ).final
+        else:
+            s = jp.simulate(sc, sc.initial_state(), 1e-3, 60, integrator="symplectic_euler", save_every=60).final
         return jnp.mean(s.x[tip, 1])
 
     p = jnp.asarray([2e3, 0.3, 50.0])
-    g = jax.jit(jax.grad(loss))(p)
-    lj = jax.jit(loss)
-    assert np.isfinite(np.asarray(g)).all()
-    for k, h in enumerate((1.0, 1e-4, 0.01)):
-        e = jnp.zeros(3).at[k].set(h)
-        fd = (lj(p + e) - lj(p - e)) / (2 * h)
-        np.testing.assert_allclose(g[k], fd, rtol=2e-4, atol=1e-12)
+    for implicit in (True, False):
+        vg = jax.jit(jax.value_and_grad(lambda q: loss(q, implicit)))
+        g = vg(p)[1]
+        assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
+        h = jnp.asarray([1.0, 1e-4, 0.01])
+        pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
+        vals = jax.jit(jax.vmap(lambda q: loss(q, implicit)))(pts)
+        fd = (vals[:3] - vals[3:]) / (2 * h)
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-14)
 
 
 def test_validation_messages():

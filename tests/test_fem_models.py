@@ -41,34 +41,34 @@ def _mat(model):
     return fem.Material.create(model, youngs=1e3, poisson=0.3, density=10.0, dtype=F64)
 
 
+def _fd_check(mesh, mat, x):
+    """Central differences of the energy (-> forces) and of the forces (-> stiffness), batched."""
+    h = 1e-6
+    n = x.size
+    pert = (h * jnp.eye(n)).reshape(n, *x.shape)
+    E = jax.vmap(lambda y: fem.elastic_energy(mesh, mat, y))
+    fd = -(E(x + pert) - E(x - pert)) / (2 * h)
+    fv = jax.vmap(lambda y: fem.forces(mesh, mat, y))
+    Kfd = -((fv(x + pert) - fv(x - pert)) / (2 * h)).reshape(n, n).T
+    return fd, Kfd, fem.forces(mesh, mat, x), fem.finite_volume_forces(mesh, mat, x)
+
+
+fd_check = jax.jit(_fd_check)
+
+
 @pytest.mark.parametrize("which", ["tet", "tri"])
 @pytest.mark.parametrize("model", MODELS)
 def test_forces_and_hessian_match_finite_differences(request, which, model):
     mesh = request.getfixturevalue(which)
     mat = _mat(model)
     x = _perturbed(mesh)
-    E = jax.jit(lambda y: fem.elastic_energy(mesh, mat, y))
-    f = fem.forces(mesh, mat, x)
-    h = 1e-6
-    fd = np.zeros(x.size)
-    for k in range(x.size):
-        e = np.zeros(x.size)
-        e[k] = h
-        e = e.reshape(x.shape)
-        fd[k] = -(E(x + e) - E(x - e)) / (2 * h)
+    fd, Kfd, f, ffv = fd_check(mesh, mat, x)
     np.testing.assert_allclose(np.ravel(f), fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
     # stiffness (exact, per element, assembled sparse) vs central differences of the force
     K = hessians(mesh, mat, x).to_scipy().toarray()
-    fj = jax.jit(lambda y: fem.forces(mesh, mat, y))
-    Kfd = np.zeros_like(K)
-    for k in range(x.size):
-        e = np.zeros(x.size)
-        e[k] = h
-        e = e.reshape(x.shape)
-        Kfd[:, k] = -np.ravel(fj(x + e) - fj(x - e)) / (2 * h)
     np.testing.assert_allclose(K, Kfd, rtol=1e-5, atol=1e-5 * np.abs(Kfd).max())
     # finite-volume (traction) form gives the same nodal forces
-    np.testing.assert_allclose(fem.finite_volume_forces(mesh, mat, x), f, rtol=1e-10, atol=1e-10 * np.abs(fd).max())
+    np.testing.assert_allclose(ffv, f, rtol=1e-10, atol=1e-10 * np.abs(fd).max())
 
 
 @pytest.mark.parametrize("model", MODELS)

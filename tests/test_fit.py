@@ -29,10 +29,10 @@ def cloth_problem():
 
 
 def test_recovers_group_spring_constants_within_1_percent(cloth_problem, capsys):
-    res = F.fit(cloth_problem, optax.lbfgs(), 25, print_every=10)
+    res = F.fit(cloth_problem, optax.adam(0.1), 300, print_every=100)
     got = np.array([float(v) for v in res.values["ks"]])
     np.testing.assert_allclose(got, [30.0, 60.0, 15.0], rtol=1e-2)
-    assert res.history.loss.shape == (25,) and res.history.grad_norm.shape == (25,)
+    assert res.history.loss.shape == (300,) and res.history.grad_norm.shape == (300,)
     assert res.history.loss[-1] < 1e-6 * res.history.loss[0]
     np.testing.assert_allclose(res.history.params["ks"][0][0], 75.0)
     # the fitted scene carries the shared values into all four lattice families

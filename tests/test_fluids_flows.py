@@ -12,7 +12,8 @@ import jaxpba.fluids as fl
 
 def _tg_error(n, T=0.5, dt=0.005, **kw):
     s = fl.taylor_green_scene(n, viscosity=0.1, dtype=jnp.float64, **kw)
-    st = s.initial_state(fl.taylor_green_velocity(s))
+    st = s.initial_state(fl.taylor_green_velocity(s), project=False)  # discretely div-free already
+    assert np.abs(np.asarray(s.divergence(st.velocity))).max() < 1e-12
     traj = jaxpba.simulate(s, st, dt, int(round(T / dt)), save_every=int(round(T / dt)), integrator="rk2")
     ex = fl.taylor_green_velocity(s, t=float(traj.final.t))
     return max(float(np.abs(np.asarray(a) - b).max()) for a, b in zip(traj.final.velocity, ex)), s, traj
@@ -34,7 +35,7 @@ def test_taylor_green_energy_decay_implicit_viscosity():
     nu, n = 0.5, 16
     s = fl.taylor_green_scene(n, viscosity=nu, advection="central", viscosity_mode="implicit",
                               dtype=jnp.float64)
-    st = s.initial_state(fl.taylor_green_velocity(s))
+    st = s.initial_state(fl.taylor_green_velocity(s), project=False)
     e0 = float(fl.kinetic_energy(s.boundary, st.velocity))
     h = s.boundary.step[0]
     lam = 2 * (2 * np.cos(h) - 2) / h ** 2  # discrete eigenvalue of the mode
@@ -90,7 +91,7 @@ def test_high_reynolds_maccormack_bounded_1e4_steps():
 
 @pytest.fixture(scope="module")
 def smoke_run():
-    s, scal = fl.rising_smoke((24, 32), advection="maccormack", confinement=0.2, dtype=jnp.float64)
+    s, scal = fl.rising_smoke((24, 32), advection="semi_lagrangian", confinement=0.2, dtype=jnp.float64)
     rng = np.random.default_rng(3)
     tracers = np.stack([rng.uniform(0.1, 0.9, 64), rng.uniform(0.05, 0.4, 64)], 1)
     st = s.initial_state(scalars=scal, tracers=tracers, particles=tracers[:8])
@@ -141,17 +142,18 @@ def test_vorticity_confinement_strengthens_vortices():
                              dtype=jnp.float64)
     rng = np.random.default_rng(5)
     st = s.initial_state(tuple(rng.normal(size=s.shape) * 0.2 for _ in range(2)))
+    run = jax.jit(lambda sc: jaxpba.simulate(sc, st, 0.01, 30, save_every=30).final)  # one compile
     ens = []
     for eps in (0.0, 0.5):
         sc = s.replace(confinement=jnp.asarray(eps))
-        f = jaxpba.simulate(sc, st, 0.01, 30, save_every=30).final
+        f = run(sc)
         ens.append(float(jnp.sum(sc.vorticity(f.velocity) ** 2)))
     assert ens[1] > 1.05 * ens[0]
 
 
 def test_adaptive_cfl_and_helpers():
     s = fl.taylor_green_scene(16, viscosity=1e-3, advection="van_leer", max_cfl=0.25, dtype=jnp.float64)
-    st = s.initial_state(fl.taylor_green_velocity(s, amplitude=4.0))
+    st = s.initial_state(fl.taylor_green_velocity(s, amplitude=4.0), project=False)
     h = s.boundary.step[0]
     traj = jaxpba.simulate(s, st, 1.0, 10, save_every=1)
     dts = np.diff(np.asarray(traj.times))

@@ -61,7 +61,7 @@ def test_transform_solve_matches_dense_laplacian():
     rng = np.random.default_rng(1)
     b = rng.normal(size=n)
     b -= b.mean()
-    x = np.asarray(pressure.transform_poisson_solve(bd, jnp.asarray(b.reshape(s.shape)))).ravel()
+    x = np.asarray(jax.jit(pressure.transform_poisson_solve)(bd, jnp.asarray(b.reshape(s.shape)))).ravel()
     np.testing.assert_allclose(A @ x, b, atol=1e-10)
 
 
@@ -72,8 +72,9 @@ def test_no_slip_walls_and_obstacle(cavity_runs):
     t = np.linspace(0.05, 0.95, 19)
     on = {"y+": np.stack([t, np.ones_like(t)], 1), "y-": np.stack([t, np.zeros_like(t)], 1),
           "x-": np.stack([np.zeros_like(t), t], 1), "x+": np.stack([np.ones_like(t), t], 1)}
+    interp = jax.jit(fl.interpolate_velocity, static_argnums=3)
     for side, pts in on.items():
-        val = np.asarray(fl.interpolate_velocity(s.boundary, u, jnp.asarray(pts), s.domain))
+        val = np.asarray(interp(s.boundary, u, jnp.asarray(pts), s.domain))
         want = np.array([1.0, 0.0]) if side == "y+" else np.zeros(2)
         np.testing.assert_allclose(val, np.broadcast_to(want, val.shape), atol=1e-12, err_msg=side)
     # every face touching the obstacle carries the obstacle velocity (0): no flow
@@ -99,10 +100,9 @@ def test_inflow_outflow_channel_mass_flux():
     assert np.abs(np.asarray(s.divergence(traj.final.velocity))).max() < 1e-10
 
 
-def test_3d_box_lid_sphere():
-    """3D: walls, a moving lid and a sphere; divergence-free after 20 steps."""
+def test_3d_box_lid():
+    """3D: walls (DCT pressure solve) and a moving lid; divergence-free after 20 steps."""
     s = fl.FluidScene.create((8, 8, 8), size=1.0, bc="wall", viscosity=1e-2, wall_velocity={"z+": (1.0, 0.0, 0.0)},
-                             obstacle_sdf=lambda x, y, z: np.sqrt((x - .5) ** 2 + (y - .5) ** 2 + (z - .4) ** 2) - .2,
                              advection="van_leer", dtype=jnp.float64)
     traj = jaxpba.simulate(s, s.initial_state(), 0.02, 20, save_every=20)
     u = traj.final.velocity
@@ -110,6 +110,14 @@ def test_3d_box_lid_sphere():
     assert 0.2 < float(jnp.abs(u[0]).max()) < 2.0
     w = s.vorticity(u)
     assert len(w) == 3 and w[1].shape == (8, 8, 8)
+    # 3D obstacle (sphere): PCG projection of a random field
+    so = fl.FluidScene.create((8, 8, 8), size=1.0, bc=("wall", "periodic", "wall"), dtype=jnp.float64,
+                              obstacle_sdf=lambda x, y, z: np.sqrt((x - .5) ** 2 + (y - .5) ** 2 + (z - .4) ** 2) - .25)
+    rng = np.random.default_rng(4)
+    p = so.project(tuple(rng.normal(size=so.shape) for _ in range(3)))
+    assert np.abs(np.asarray(so.divergence(p))).max() < 1e-10
+    fs = np.asarray(so.boundary.face_solid[2]) > 0
+    assert fs.sum() > 8 and np.abs(np.asarray(p[2])[fs]).max() == 0.0
 
 
 def test_compat_center_and_jax_cfd_equivalence():

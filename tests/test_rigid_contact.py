@@ -79,7 +79,7 @@ def penalty():
     @jax.jit
     def final_pose(scene, v0):
         s = scene.init_state(x=[[0.0, 0.4, 0.0]], v=v0)
-        tr = jaxpba.simulate(scene, s, 5e-4, 1000, save=lambda s: s.x[0, 1])
+        tr = jaxpba.simulate(scene, s, 5e-4, 1000, integrator="symplectic_euler", save=lambda s: s.x[0, 1])
         return tr.final.x[0, 1] + tr.final.x[0, 0], tr.frames
     return scene, final_pose
 
@@ -105,11 +105,28 @@ def test_penalty_contact_bounce_and_gradients(penalty):
 
 
 def test_impulse_contact_vmapped_ensemble():
-    scene = rb.make_scene([rb.box((0.2, 0.2, 0.2), mass=1.0)], effects=[rb.Gravity()],
+    # convex mesh bodies (a tetrahedron): its vertices collide; vmap over drop heights
+    V = 0.3 * np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    tet = rb.from_mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]), density=500.0)
+    scene = rb.make_scene([tet], effects=[rb.Gravity()],
                           contact=rb.ImpulseContact((rb.Plane(),), restitution=0.2, friction=0.5))
     heights = jnp.array([0.3, 0.5, 0.8, 1.0])
     s0 = scene.init_state(x=[[0.0, 0.5, 0.0]], omega=[[1.0, 2.0, 0.5]])
-    run = jax.jit(jax.vmap(lambda h: jaxpba.simulate(scene, s0.replace(x=s0.x.at[0, 1].set(h)), 2e-3, 800).final))
+    run = jax.jit(jax.vmap(lambda h: jaxpba.simulate(scene, s0.replace(x=s0.x.at[0, 1].set(h)), 2e-3, 1000).final))
     out = run(heights)
-    np.testing.assert_allclose(out.x[:, 0, 1], 0.1, atol=1e-5)
-    assert np.abs(np.asarray(out.P)).max() < 1e-6
+    gaps = jax.jit(jax.vmap(scene.min_gap))(out)
+    np.testing.assert_allclose(gaps, 0.0, atol=1e-5)                  # resting on the ground
+    assert np.abs(np.asarray(out.P)).max() < 1e-5 and np.abs(np.asarray(out.L)).max() < 1e-5
+
+
+def test_float32_scene_stays_float32_and_rests():
+    f32 = jnp.float32
+    scene = rb.make_scene([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity()],
+                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.6), dtype=f32)
+    s0 = scene.init_state(x=[[0.0, 0.5, 0.0]], q=rb.quat.from_axis_angle(jnp.array([1.0, 0.0, 1.0]), 0.5)[None],
+                          omega=[[1.0, 2.0, 0.0]])
+    out = jax.jit(lambda s: jaxpba.simulate(scene, s, 2e-3, 1000).final)(s0)
+    assert all(a.dtype == f32 for a in jax.tree_util.tree_leaves(out))
+    assert float(jnp.sum(scene.kinetic_energy(out))) < 1e-6
+    assert abs(float(scene.min_gap(out))) < 1e-4
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(out.q), axis=-1), 1.0, atol=1e-6)

@@ -17,6 +17,17 @@ def top():
 
 
 @pytest.fixture(scope="module")
+def diag(top):
+    """Jitted per-frame diagnostics: (kinetic energy (F,), world L rebuilt as R I0 omega_b (F, 3))."""
+    @jax.jit
+    def f(frames):
+        ke = jax.vmap(top.kinetic_energy)(frames)[:, 0]
+        Lb = jax.vmap(lambda s: jnp.einsum("ij,bj->bi", top.inertia[0], top.body_omega(s)))(frames)[:, 0]
+        return ke, rb.quat.rotate(frames.q[:, 0], Lb)
+    return f
+
+
+@pytest.fixture(scope="module")
 def run(top):
     """Compiled rollouts shared by the tests: get(integrator, steps, save_every)(scene, state, dt)."""
     cache = {}
@@ -30,7 +41,7 @@ def run(top):
     return get
 
 
-def test_torque_free_stable_step_conserves_L_and_energy(top, run):
+def test_torque_free_stable_step_conserves_L_and_energy(top, run, diag):
     # fast spin about the unstable middle axis: flips repeatedly (the hard case)
     s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
     traj = run("stable", 10_000, 100)(top, s0, 1e-2)
@@ -38,22 +49,20 @@ def test_torque_free_stable_step_conserves_L_and_energy(top, run):
     rel = np.abs(L - L[0]).max() / np.linalg.norm(L[0])
     assert rel < 1e-10
     # L recomputed from orientation and body angular velocity: R I0 omega_b
-    Lb = jax.vmap(lambda s: jnp.einsum("ij,bj->bi", I0, top.body_omega(s)))(traj.frames)[:, 0]
-    Lw = jax.vmap(rb.quat.rotate)(traj.frames.q[:, 0], Lb)
-    assert np.abs(np.asarray(Lw) - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
-    E = np.asarray(jax.vmap(top.kinetic_energy)(traj.frames)[:, 0])
+    E, Lw = map(np.asarray, diag(traj.frames))
+    assert np.abs(Lw - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
     assert (E.max() - E[0]) / E[0] < 1e-12                 # not growing
     assert abs(E[-1] - E[0]) / E[0] < 1e-12
     qn = np.linalg.norm(np.asarray(traj.frames.q[:, 0]), axis=-1)
     np.testing.assert_allclose(qn, 1.0, atol=1e-14)
 
 
-def test_explicit_gyroscopic_term_gains_energy(top, run):
+def test_explicit_gyroscopic_term_gains_energy(top, run, diag):
     s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
     exp_ = run("explicit", 1000, 100)(top, s0, 1e-2)
     st = run("stable", 1000, 100)(top, s0, 1e-2)
-    E_exp = np.asarray(jax.vmap(top.kinetic_energy)(exp_.frames)[:, 0])
-    E_st = np.asarray(jax.vmap(top.kinetic_energy)(st.frames)[:, 0])
+    E_exp = np.asarray(diag(exp_.frames)[0])
+    E_st = np.asarray(diag(st.frames)[0])
     assert np.all(np.diff(E_exp) > 0)                       # monotone gain
     assert E_exp[-1] / E_exp[0] > 1.5
     assert abs(E_st[-1] / E_st[0] - 1) < 1e-12
@@ -69,16 +78,18 @@ def test_symplectic_euler_and_rk4_step_world_L(top, run):
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
 
 
-def test_rk4_and_stable_local_error_order(top, run):
-    # one-step (local) orientation error against 64 RK4 substeps: O(dt^5) and O(dt^3)
+def test_rk4_and_stable_converge_at_their_order(top, run):
+    # orientation error at T = 1 s for dt = 0.01 and 0.005 against rk4 at dt = 0.001,
+    # reusing the compiled 1000-step rollouts (frames every 100 steps)
     s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
-    err = {name: [] for name in ("rk4", "stable")}
-    for dt in (0.2, 0.1):
-        ref = run("rk4", 64, 64)(top, s0, dt / 64).final.q
-        for name in err:
-            err[name].append(float(rb.quat.angle_between(run(name, 1, 1)(top, s0, dt).final.q, ref)[0]))
-    assert 25 < err["rk4"][0] / err["rk4"][1] < 40           # 2^5: 4th-order method
-    assert 6 < err["stable"][0] / err["stable"][1] < 10      # 2^3: 2nd order (implicit midpoint)
+    ref = run("rk4", 1000, 100)(top, s0, 1e-3).frames.q[10]            # t = 1.0
+    err = {}
+    for name in ("rk4", "stable"):
+        qa = run(name, 1000, 100)(top, s0, 1e-2).frames.q[1]           # t = 1.0
+        qb = run(name, 1000, 100)(top, s0, 5e-3).frames.q[2]           # t = 1.0
+        err[name] = [float(rb.quat.angle_between(q, ref)[0]) for q in (qa, qb)]
+    assert 13 < err["rk4"][0] / err["rk4"][1] < 19            # 2^4: fourth order
+    assert 3.6 < err["stable"][0] / err["stable"][1] < 4.4    # 2^2: second order (implicit midpoint)
 
 
 def test_tennis_racket_flip_only_about_middle_axis():
@@ -87,7 +98,7 @@ def test_tennis_racket_flip_only_about_middle_axis():
     w0 = np.array([[10.0, eps, eps], [eps, 10.0, eps], [eps, eps, 10.0]])
     s0 = scene.init_state(x=np.zeros((3, 3)), omega=w0)
     traj = jax.jit(lambda s: jaxpba.simulate(scene, s, 5e-3, 2000, save_every=10))(s0)
-    wb = np.asarray(jax.vmap(scene.body_omega)(traj.frames))  # (F, 3 bodies, 3)
+    wb = np.asarray(jax.jit(jax.vmap(scene.body_omega))(traj.frames))  # (F, 3 bodies, 3)
     ratio = np.stack([wb[:, k, k] / w0[k, k] for k in range(3)], axis=1)
     assert ratio[:, 1].min() < -0.9                         # middle axis flips over
     assert ratio[:, 0].min() > 0.95 and ratio[:, 2].min() > 0.95
@@ -120,6 +131,10 @@ def test_point_force_gives_torque_and_damping_decays():
     f, tau = scene.wrench(s0)
     np.testing.assert_allclose(f, [f_pt - 0.5 * np.array([1.0, 0, 0])], atol=1e-12)
     np.testing.assert_allclose(tau, [np.cross(r0, f_pt) - 2.0 * np.asarray(s0.L[0])], atol=1e-12)
+    spin = rb.ForceTorque(fn=lambda t, x, q, v, w, prm: (prm[0], prm[1]), params=(jnp.ones(3), jnp.arange(3.0)))
+    f2, tau2 = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[spin]).wrench(s0)
+    np.testing.assert_allclose(f2, [[1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(tau2, [[0.0, 1.0, 2.0]])
     free = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[rb.Damping(linear=0.5, angular=2.0)])
     out = jaxpba.simulate(free, s0, 1e-3, 1000).final
     np.testing.assert_allclose(out.P, s0.P * (1 - 0.5e-3) ** 1000, rtol=1e-10)   # kick: (1 - c dt)^n

@@ -80,6 +80,15 @@ def test_particle_scene_one_call(cloth, tmp_path):
     assert len(fig.axes) >= 3  # energies, drift, momenta
 
 
+def test_ensemble_member(cloth, tmp_path):
+    import jax
+    scene, traj = cloth
+    ens = lambda t: jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), t)
+    with pytest.raises(ValueError, match="pass member=i"):
+        viz.animate(ens(scene), ens(traj), tmp_path / "e.gif")
+    is_gif(viz.animate(ens(scene), ens(traj), tmp_path / "e.gif", member=1, max_frames=2, **SMALL), 2)
+
+
 def test_lattice_springs_edges():
     scene = jp.cloth(3)  # lattice layout
     assert viz.spring_edges(scene).shape == (scene.effects[0].num_springs, 2)
@@ -234,8 +243,62 @@ def test_fit_history_forms(tmp_path):
         viz.plot_fit_history({"params": params})
 
 
+def test_fit_result_history(tmp_path):
+    fit = pytest.importorskip("jaxpba.fit")
+    if not hasattr(fit, "History"):
+        pytest.skip("jaxpba.fit has no History")
+    h = fit.History(loss=np.exp(-np.arange(4.0)), grad_norm=np.ones(4), params={"ks": np.linspace(100, 40, 4)})
+    fig = viz.plot_fit_history(h, tmp_path / "fit.png", target_params={"ks": 40.0}, dpi=40)
+    is_png(tmp_path / "fit.png")
+    assert len(fig.axes) == 3  # loss, its twin (gradient norm), parameters
+
+
 def test_trajectory_fit(tmp_path):
     t = np.linspace(0, 1, 5)
     target = np.stack([np.stack([t, -t ** 2, 0 * t], -1)] * 3, 1)  # (F, N, 3)
     viz.plot_trajectory_fit(target, target + 0.01, tmp_path / "tf.png", times=t, initial=target + 0.1, dpi=40)
     is_png(tmp_path / "tf.png")
+
+
+# --------------------------------------------------------------- more scene types
+def test_mixed_scene(rigid, tmp_path):
+    rb = pytest.importorskip("jaxpba.rigid")
+    if not hasattr(rb, "MixedScene"):
+        pytest.skip("no jaxpba.rigid.MixedScene")
+    rscene, rtraj = rigid
+    ps = jp.chain(3, gravity=None)
+    scene = rb.MixedScene.create(ps, rscene)
+    pst = ps.initial_state()
+    frames = rb.MixedState(particles=stack([pst.replace(t=jnp.asarray(0.1 * k)) for k in range(3)]),
+                           rigid=rtraj.frames, t=rtraj.times)
+    traj = traj_of(frames, np.arange(3) * 0.1)
+    assert viz.scene_kind(scene) == "mixed"
+    is_gif(viz.animate(scene, traj, tmp_path / "mixed.gif", **SMALL), 3)
+    viz.plot_energy(scene, traj, tmp_path / "mixed_e.png", dpi=40)
+    is_png(tmp_path / "mixed_e.png")
+
+
+def test_plastic_scene(fem3, tmp_path):
+    fem = pytest.importorskip("jaxpba.fem")
+    scene, traj, mesh = fem3
+    pscene = fem.PlasticScene.create(scene, fem.Plasticity.create(yield_strain=0.01))
+    E = mesh.num_elements
+    fp = jnp.broadcast_to(jnp.eye(3), (4, E, 3, 3))
+    frames = fem.PlasticState(particles=traj.frames, Fp_inv=fp, alpha=jnp.zeros((4, E)))
+    ptraj = traj_of(frames, traj.times)
+    assert viz.scene_kind(pscene) == "plastic"
+    np.testing.assert_allclose(viz.fem_element_values(pscene, ptraj), viz.fem_element_values(scene, traj), rtol=1e-10)
+    is_gif(viz.animate(pscene, ptraj, tmp_path / "plastic.gif", **SMALL), 4)
+
+
+def test_fluid_3d_slice(tmp_path):
+    fl = pytest.importorskip("jaxpba.fluids")
+    scene = fl.FluidScene.create((4, 4, 4), size=1.0)
+    rng = np.random.default_rng(2)
+    s0 = scene.initial_state()
+    states = [s0.replace(velocity=tuple(jnp.asarray(rng.standard_normal((4, 4, 4))) for _ in range(3)),
+                         t=jnp.asarray(0.1 * k)) for k in range(2)]
+    traj = traj_of(stack(states), [0.0, 0.1])
+    d = viz.fluid_frames(scene, traj, "vorticity")
+    assert d["field"].shape == (2, 4, 4)
+    is_gif(viz.animate(scene, traj, tmp_path / "f3.gif", **SMALL), 2)

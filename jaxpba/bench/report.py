@@ -42,12 +42,13 @@ PAGE = "accuracy_vs_time.md"
 OVERVIEW = "work_precision.png"
 
 _METHOD_KEYS = ("method", "integrator", "scheme", "solver", "advection", "variant", "config", "name")
-_STEP_KEYS = ("dt", "dt_s", "h", "step_size", "dx", "n", "resolution", "grid", "cells", "substeps", "steps")
+_STEP_KEYS = ("dt", "dt_s", "h", "step_size", "dx", "n", "resolution", "grid", "cells", "courant", "cfl",
+              "substeps", "tol", "steps")
 _TIME_KEYS = (("wall_s", 1.0), ("time_s", 1.0), ("seconds", 1.0), ("wall_time_s", 1.0), ("run_s", 1.0),
               ("elapsed_s", 1.0), ("best_s", 1.0), ("wall_ms", 1e-3), ("time_ms", 1e-3), ("ms", 1e-3))
-# extra options for --quick where a family benchmark also times something else (dropped
-# again if the family's command line does not know them)
-QUICK_EXTRA = {"rigid": ["--bodies", "16", "--steps", "20"]}
+# options that shrink the parts of a family benchmark the report does not use (throughput
+# and step-cost sections); dropped again if the family's command line does not know them
+EXTRA_ARGS = {"rigid": ["--bodies", "16", "--steps", "20"], "fem": ["--sizes", "2", "--steps", "2"]}
 _PROBLEM_KEYS = ("problem", "case", "scene", "test", "setup", "benchmark_case")
 
 
@@ -80,37 +81,77 @@ def _error_key(rec) -> Optional[str]:
     return keys[0] if keys else None
 
 
+def _candidate_records(doc):
+    """``doc["results"]`` and any other top-level list of records (e.g. ``work_precision``)."""
+    recs = list(doc.get("results", []) or [])
+    for k, v in doc.items():
+        if k != "results" and isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            recs += v
+    keyed = {}
+    for r in recs:  # the same record listed twice counts once
+        try:
+            keyed.setdefault(json.dumps(r, sort_keys=True, default=str), r)
+        except (TypeError, ValueError):
+            keyed[id(r)] = r
+    return list(keyed.values())
+
+
 def normalise(family: str, doc: Dict[str, Any]) -> List[Dict[str, Any]]:
     """Work-precision records ``{family, problem, method, step_key, step, error,
-    error_key, wall_s}`` from a family benchmark's JSON document (others dropped)."""
+    error_key, wall_s}`` from a family benchmark's JSON document (``results`` and any
+    other top-level list of records; records without an error and a wall time, and those
+    marked ``reference``, are dropped). The step is the first step-like key (``dt``, ``h``,
+    ``n``, ...) that varies within its (problem, method) sweep."""
     out = []
-    for r in doc.get("results", []) or []:
-        if not isinstance(r, dict):
+    seen = set()
+    for r in _candidate_records(doc):
+        if not isinstance(r, dict) or r.get("reference") or id(r) in seen:
             continue
+        seen.add(id(r))
         ek = _error_key(r)
         tk = next(((k, s) for k, s in _TIME_KEYS if _num(r.get(k)) is not None), None)
         if ek is None or tk is None:
             continue
         mk = next((k for k in _METHOD_KEYS if k in r and isinstance(r[k], (str, int))), None)
-        sk = next((k for k in _STEP_KEYS if _num(r.get(k)) is not None), None)
         pk = next((k for k in _PROBLEM_KEYS if k in r and isinstance(r[k], str)), None)
         err = _num(r[ek])
         if err is None:
             err = float("inf")
         out.append({"family": family, "problem": r[pk] if pk else family,
-                    "method": str(r[mk]) if mk else "default", "step_key": sk,
-                    "step": _num(r[sk]) if sk else None, "error": abs(err) if math.isfinite(err) else float("inf"),
+                    "method": str(r[mk]) if mk else "default", "step_key": None, "step": None,
+                    "_steps": {k: _num(r[k]) for k in _STEP_KEYS if _num(r.get(k)) is not None},
+                    "error": abs(err) if math.isfinite(err) else float("inf"),
                     "error_key": ek, "wall_s": _num(r[tk[0]]) * tk[1]})
+    groups: Dict[tuple, List[Dict[str, Any]]] = {}
+    for r in out:
+        groups.setdefault((r["problem"], r["method"]), []).append(r)
+    for recs in groups.values():
+        keys = [k for k in _STEP_KEYS if all(k in r["_steps"] for r in recs)]
+        varying = [k for k in keys if len({r["_steps"][k] for r in recs}) > 1]
+        # "steps" follows from dt when dt varies too; list it only when it is the sole variable
+        shown = [k for k in varying if not (k == "steps" and len(varying) > 1)]
+        key = (varying or keys or [None])[0]
+        for r in recs:
+            r["step_key"] = key
+            r["step"] = r["_steps"].get(key) if key else None
+            r["setting"] = {k: r["_steps"][k] for k in (shown or ([key] if key else []))}
+            r["single_variable"] = len(shown) <= 1
+    for r in out:
+        r.pop("_steps")
     return out
 
 
 # ------------------------------------------------------------------ analysis
 def _fmt_step(rec):
-    if rec["step"] is None:
+    """The sweep variables of a record, e.g. ``dt = 0.01`` or ``n = 32, dt = 0.0049``."""
+    setting = rec.get("setting") or ({rec["step_key"]: rec["step"]} if rec.get("step") is not None else {})
+    if not setting:
         return "-"
-    k = rec["step_key"] or "step"
-    v = rec["step"]
-    return f"{k} = {v:.3g}" if not float(v).is_integer() or k.startswith("dt") else f"{k} = {int(v)}"
+    parts = []
+    for k, v in setting.items():
+        v = float(v)
+        parts.append(f"{k} = {int(v)}" if v.is_integer() and not k.startswith("dt") else f"{k} = {v:.3g}")
+    return ", ".join(parts)
 
 
 def _unit(error_key: str) -> str:
@@ -123,7 +164,7 @@ def _unit(error_key: str) -> str:
 
 def fastest(recs, target: float):
     """The fastest record whose error is <= target (None if none reaches it)."""
-    ok = [r for r in recs if r["error"] <= target]
+    ok = [r for r in recs if r["error"] <= target * (1 + 1e-9)]
     return min(ok, key=lambda r: r["wall_s"]) if ok else None
 
 
@@ -160,7 +201,8 @@ def cost_per_digit(recs) -> Optional[float]:
 def observed_order(recs) -> Optional[float]:
     """Slope of log error against log step over the sweep (dt-like steps only)."""
     pts = [(r["step"], r["error"]) for r in recs if r["step"] and r["step"] > 0 and math.isfinite(r["error"])
-           and r["error"] > 0 and (r["step_key"] or "").startswith(("dt", "h", "step", "dx"))]
+           and r["error"] > 0 and (r["step_key"] or "").startswith(("dt", "h", "step", "dx"))
+           and r.get("single_variable", True)]
     if len(pts) < 2 or np.ptp(np.log10([p[0] for p in pts])) < 0.2:
         return None
     return float(np.polyfit(np.log10([p[0] for p in pts]), np.log10([p[1] for p in pts]), 1)[0])
@@ -217,11 +259,9 @@ def run_family(name: str, quick: bool, bench_out: Path) -> Dict[str, Any]:
         return {"status": "failed", "reason": f"import failed: {type(e).__name__}: {e}"}
     if not hasattr(mod, "main"):
         return {"status": "failed", "reason": f"{modname} has no main(argv)"}
-    if quick:
-        tries = [["--quick"] + QUICK_EXTRA.get(name, []), ["--quick"], []]
-        tries = [t for k, t in enumerate(tries) if t not in tries[:k]]
-    else:
-        tries = [[]]
+    extra = EXTRA_ARGS.get(name, [])
+    tries = [["--quick"] + extra, ["--quick"], []] if quick else [extra, []]
+    tries = [t for k, t in enumerate(tries) if t not in tries[:k]]
     old = os.environ.get("JAXPBA_BENCH_OUT")
     os.environ["JAXPBA_BENCH_OUT"] = str(bench_out / name)
     t0 = time.perf_counter()

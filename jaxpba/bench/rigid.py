@@ -64,7 +64,7 @@ def work_precision(dts):
         for dt in dts:
             f, steps = _rollout(scene, s0, dt, method)
             with np.errstate(all="ignore"):
-                compile_s, wall, out = best_time(f, scene, s0, repeats=3)
+                compile_s, wall, out = best_time(f, scene, s0, repeats=5, min_time=0.2)
                 err = _errors(scene, out, ref)
             log(f"rigid: {method} dt={dt} wall={wall:.4f}s err={err['orientation_rad']}")
             results.append({"kind": "work_precision", "method": method, "dt": dt, "steps": steps,

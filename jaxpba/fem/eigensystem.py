@@ -30,23 +30,31 @@ def jacobi_eigh(A, sweeps: int = 5):
     Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T`` (unsorted).
     """
     d = A.shape[-1]
-    Q = jnp.broadcast_to(jnp.eye(d, dtype=A.dtype), A.shape)
     pairs = list(itertools.combinations(range(d), 2))
-    for _ in range(sweeps):
+    eye = jnp.eye(d, dtype=A.dtype)
+
+    def rotate(A, Q, p, q):
+        app, aqq, apq = A[:, p, p], A[:, q, q], A[:, p, q]
+        small = jnp.abs(apq) < 1e-30
+        tau = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
+        t = jnp.sign(tau) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
+        t = jnp.where(tau == 0, 1.0, t)
+        t = jnp.where(small, 0.0, t)
+        c = 1.0 / jnp.sqrt(1.0 + t * t)
+        s = t * c
+        # rotation J in the (p, q) plane: A <- J^T A J, Q <- Q J
+        J = (eye + (c - 1.0)[:, None, None] * (eye[p][:, None] * eye[p][None, :] + eye[q][:, None] * eye[q][None, :])
+             + s[:, None, None] * (eye[p][:, None] * eye[q][None, :] - eye[q][:, None] * eye[p][None, :]))
+        return jnp.swapaxes(J, 1, 2) @ A @ J, Q @ J
+
+    def sweep(_, c):
+        A, Q = c
         for p, q in pairs:
-            app, aqq, apq = A[:, p, p], A[:, q, q], A[:, p, q]
-            small = jnp.abs(apq) < 1e-30
-            tau = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
-            t = jnp.sign(tau) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
-            t = jnp.where(tau == 0, 1.0, t)
-            t = jnp.where(small, 0.0, t)
-            c = 1.0 / jnp.sqrt(1.0 + t * t)
-            s = t * c
-            # rotation J in the (p, q) plane: A <- J^T A J, Q <- Q J
-            J = jnp.broadcast_to(jnp.eye(d, dtype=A.dtype), A.shape)
-            J = J.at[:, p, p].set(c).at[:, q, q].set(c).at[:, p, q].set(s).at[:, q, p].set(-s)
-            A = jnp.swapaxes(J, 1, 2) @ A @ J
-            Q = Q @ J
+            A, Q = rotate(A, Q, p, q)
+        return A, Q
+
+    Q = jnp.broadcast_to(eye, A.shape)
+    A, Q = jax.lax.fori_loop(0, sweeps, sweep, (A, Q))
     return jnp.diagonal(A, axis1=1, axis2=2), Q
 
 

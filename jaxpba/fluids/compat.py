@@ -19,11 +19,12 @@ from __future__ import annotations
 import jax
 from jax_cfd.base import advection as cfd_advection
 from jax_cfd.base import boundaries as cfd_boundaries
+from jax_cfd.base import diffusion as cfd_diffusion
 from jax_cfd.base import equations as cfd_equations
 from jax_cfd.base import grids
 
 __all__ = ["center", "to_grid_variables", "from_grid_variables", "jax_cfd_convect",
-           "jax_cfd_periodic_step"]
+           "jax_cfd_explicit_terms", "jax_cfd_periodic_step"]
 
 
 def center(grid: grids.Grid, tree):
@@ -56,6 +57,14 @@ def jax_cfd_convect(grid: grids.Grid, velocity, dt):
     correction) on a periodic grid: tuple of tendencies (m/s^2)."""
     v = to_grid_variables(grid, velocity)
     return tuple(cfd_advection.advect_van_leer_using_limiters(u, v, dt).data for u in v)
+
+
+def jax_cfd_explicit_terms(grid: grids.Grid, velocity, dt, nu):
+    """jax-cfd's explicit momentum terms on a periodic grid: van Leer convection plus
+    ``nu * laplacian`` (``diffusion.diffuse``), as in its forward-Euler stepper."""
+    v = to_grid_variables(grid, velocity)
+    return tuple(cfd_advection.advect_van_leer_using_limiters(u, v, dt).data + cfd_diffusion.diffuse(u, nu).data
+                 for u in v)
 
 
 def jax_cfd_periodic_step(grid: grids.Grid, density, viscosity, dt):

@@ -32,30 +32,30 @@ def divergence(bd: Boundary, velocity):
     return div
 
 
+def _neighbours(xp, n, a, nd):
+    """(lower, upper) neighbours along ``a`` from an array padded along ``a`` only."""
+    sl = lambda lo: xp[tuple(slice(lo, lo + n) if b == a else slice(None) for b in range(nd))]
+    return sl(1), sl(3)
+
+
 def velocity_laplacian(bd: Boundary, u, k: int, zero_walls: bool = False):
     """Laplacian (1/(m s)) of velocity component ``k`` with the wall and obstacle
     conditions (tangential neighbours across an obstacle surface are reflected).
 
     With ``zero_walls`` the wall velocities are taken as 0 (the linear part, used by
-    the implicit solve)."""
+    the implicit solve). Pads one axis at a time (cheaper than a full ghost frame)."""
     nd = bd.ndim
-    shape = u.shape
     if zero_walls:
         bd = bd.replace(wall_velocity=tuple(None if w is None else jnp.zeros_like(w)
                                             for w in bd.wall_velocity))
-    up = pad_velocity(bd, u, k)
-    if bd.face_solid is not None:
-        sp = pad_mask(bd, bd.face_solid[k].astype(u.dtype))
     out = 0
     for a in range(nd):
-        nb = []
-        for s in (-1, 1):
-            v = shifted(up, shape, _e(nd, a, s))
-            if bd.face_solid is not None and a != k:
-                m = shifted(sp, shape, _e(nd, a, s))
-                v = v * (1 - m) - u * m
-            nb.append(v)
-        out = out + (nb[0] + nb[1] - 2 * u) / bd.step[a] ** 2
+        lo, hi = _neighbours(pad_velocity(bd, u, k, axes=[a]), u.shape[a], a, nd)
+        if bd.face_solid is not None and a != k:
+            mlo, mhi = _neighbours(pad_mask(bd, bd.face_solid[k].astype(u.dtype), axes=[a]), u.shape[a], a, nd)
+            lo = lo * (1 - mlo) - u * mlo
+            hi = hi * (1 - mhi) - u * mhi
+        out = out + (lo + hi - 2 * u) / bd.step[a] ** 2
     return out
 
 

@@ -146,11 +146,11 @@ def project(bd: Boundary, velocity, *, tol=None, maxiter=200):
     div = divergence(bd, velocity)
     phi = solve_pressure(bd, div, tol=tol, maxiter=maxiter)
     nd, shape = bd.ndim, div.shape
-    pp = pad_scalar(bd, phi)
     out = []
     for k, u in enumerate(velocity):
-        e = tuple(1 if a == k else 0 for a in range(nd))
-        g = (shifted(pp, shape, e) - phi) / bd.step[k]
+        pk = pad_scalar(bd, phi, axes=[k])  # only the +1 neighbour along k is needed
+        up = pk[tuple(slice(3, 3 + shape[k]) if a == k else slice(None) for a in range(nd))]
+        g = (up - phi) / bd.step[k]
         if bd.has_obstacle:
             g = g * free_face_mask(bd, shape, k, u.dtype)
         out.append(u - g)

@@ -439,12 +439,18 @@ class FluidScene:
         sc = {n: self._advect_scalar(c, vel_p, dt) for n, c in scalars.items()}
         if self.sources is not None:
             sc = {n: (c + dt * self.sources[n] if n in self.sources else c) for n, c in sc.items()}
-        new = self._advect_velocity(vel, vel_p, dt)
+        nu = self.viscosity / self.density
+        cfd_terms = self.advection == "jax_cfd" and self.viscosity_mode == "explicit"
+        if cfd_terms:  # jax-cfd's own convection + diffusion terms (its forward-Euler stepper)
+            new = tuple(u + dt * a for u, a in zip(vel, compat.jax_cfd_explicit_terms(self.grid, vel, dt, nu)))
+        else:
+            new = self._advect_velocity(vel, vel_p, dt)
         acc = self.acceleration(vel, scalars)
         if acc is not None:
             new = tuple(u + dt * a for u, a in zip(new, acc))
-        nu = self.viscosity / self.density
-        if self.viscosity_mode == "explicit":
+        if cfd_terms:
+            new = enforce(bd, new)
+        elif self.viscosity_mode == "explicit":
             new = tuple(u + dt * d for u, d in zip(new, explicit_viscous_term(bd, vel, nu)))
             new = enforce(bd, new)
         else:

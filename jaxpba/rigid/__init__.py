@@ -7,18 +7,22 @@ Quick start::
     scene = rb.make_scene([rb.box((0.2, 0.4, 0.6), density=500.0)],
                           effects=[rb.Gravity()],
                           contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.5))
-    state = scene.init_state(x=[[0.0, 0.0, 1.0]], omega=[[1.0, 2.0, 0.0]])
+    state = scene.init_state(x=[[0.0, 1.0, 0.0]], omega=[[1.0, 2.0, 0.0]])
     traj = jaxpba.simulate(scene, state, dt=1e-3, steps=2000)
 
 Integrators (static names): ``"stable"`` (default; implicit-midpoint gyroscopic step,
 conserves L and kinetic energy of free rotation), ``"symplectic_euler"``, ``"rk4"``,
 ``"explicit"`` (explicit gyroscopic term; gains energy, for comparison).
+
+Mixed particle/rigid scenes: :class:`MixedScene` couples a particle ``jaxpba.Scene``
+and a :class:`RigidScene` with :class:`CouplingSprings`.
 """
 from . import quat
 from .body import RigidBody, box, box_mesh, capsule, custom, cylinder, from_mesh, sphere, sphere_mesh
 from .contact import ImpulseContact, PenaltyContact, Plane, SphereCollider
 from .effects import Damping, ForceTorque, Gravity, PointForce, PointSprings
 from .integrators import INTEGRATORS
+from .mixed import CouplingSprings, MixedScene, MixedState
 from .mass import (MassProperties, box_properties, capsule_properties, check_mesh, cylinder_properties,
                    mesh_mass_properties, principal_axes, rotate_inertia, sphere_properties)
 from .scene import RigidScene, check_inertia, make_scene
@@ -31,7 +35,5 @@ __all__ = [
     "box_properties", "capsule_properties", "check_mesh", "cylinder_properties",
     "mesh_mass_properties", "principal_axes", "rotate_inertia", "sphere_properties",
     "RigidScene", "check_inertia", "make_scene", "Kinematics", "RigidState",
+    "CouplingSprings", "MixedScene", "MixedState",
 ]
-from .mixed import CouplingSprings, MixedScene, MixedState  # noqa: E402
-
-__all__ += ["CouplingSprings", "MixedScene", "MixedState"]

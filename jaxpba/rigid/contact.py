@@ -61,7 +61,7 @@ class Plane:
         """Signed distance (...,) and outward normal (..., 3) of points p (..., 3)."""
         n = self.normal / jnp.sqrt(jnp.sum(self.normal ** 2))
         n = jnp.broadcast_to(n.astype(p.dtype), p.shape)
-        return jnp.sum(p * n, axis=-1) - self.offset, n
+        return jnp.sum(p * n, axis=-1) - jnp.asarray(self.offset, p.dtype), n
 
 
 @struct.dataclass
@@ -78,11 +78,11 @@ class SphereCollider:
         V.check_scalar_positive("SphereCollider.radius", self.radius)
 
     def distance(self, p):
-        d = p - self.center
+        d = p - jnp.asarray(self.center, p.dtype)
         dist = _safe_norm(d)
         n = jnp.where(dist[..., None] > 0, d / jnp.where(dist > 0, dist, 1.0)[..., None],
                       jnp.asarray([0.0, 1.0, 0.0], p.dtype))
-        return dist - self.radius, n
+        return dist - jnp.asarray(self.radius, p.dtype), n
 
 
 def contact_points(scene, state, kin: Kinematics, colliders):
@@ -132,29 +132,33 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, iters):
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
     N = gap.shape[0]
 
-    def point(carry, k):
-        v, w, ln, lt = carry
+    def point(v, w, ln_k, lt_k, k):
         rk, nk = r[k], n[k]
         vc = v + jnp.cross(w, rk)
-        lnew = jnp.where(mask[k] > 0, jnp.maximum(ln[k] + kn[k] * (target[k] - vc @ nk), 0.0), 0.0)
-        d = lnew - ln[k]
+        lnew = jnp.where(mask[k] > 0, jnp.maximum(ln_k + kn[k] * (target[k] - vc @ nk), 0.0), 0.0)
+        d = lnew - ln_k
         v = v + minv * d * nk
         w = w + Iinv @ jnp.cross(rk, nk) * d
         vc = v + jnp.cross(w, rk)
-        lt_k = lt[k] - jnp.stack([k1[k] * (vc @ t1[k]), k2[k] * (vc @ t2[k])])
-        mag = _safe_norm(lt_k)
+        lt_new = lt_k - jnp.stack([k1[k] * (vc @ t1[k]), k2[k] * (vc @ t2[k])])
+        mag = _safe_norm(lt_new)
         lim = mu * lnew
-        lt_k = jnp.where(mag > lim, lt_k * (lim / jnp.where(mag > 0, mag, 1.0)), lt_k)
-        dt_ = lt_k - lt[k]
-        imp = dt_[0] * t1[k] + dt_[1] * t2[k]
+        lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
+        dlt = lt_new - lt_k
+        imp = dlt[0] * t1[k] + dlt[1] * t2[k]
         v = v + minv * imp
         w = w + Iinv @ jnp.cross(rk, imp)
-        return (v, w, ln.at[k].set(lnew), lt.at[k].set(lt_k)), None
+        return v, w, lnew, lt_new
 
     def sweep(_, carry):
-        return jax.lax.scan(point, carry, jnp.arange(N))[0]
+        v, w, ln, lt = carry
+        ln, lt = list(ln), list(lt)
+        for k in range(N):          # static unroll over the body's contact points
+            v, w, ln[k], lt[k] = point(v, w, ln[k], lt[k], k)
+        return v, w, tuple(ln), tuple(lt)
 
-    carry = (v, w, jnp.zeros_like(gap), jnp.zeros((N, 2), gap.dtype))
+    zero = jnp.zeros((), gap.dtype)
+    carry = (v, w, (zero,) * N, (jnp.zeros(2, gap.dtype),) * N)
     v, w, _, _ = jax.lax.fori_loop(0, iters, sweep, carry)
     return v, w
 
@@ -242,13 +246,15 @@ class PenaltyContact:
         vc = point_velocities(kin, r)
         vn = jnp.sum(vc * n, axis=-1)
         vt = vc - vn[..., None] * n
-        s = self.smoothing
+        dt = gap.dtype
+        s = jnp.asarray(self.smoothing, dt)
         pen = s * jax.nn.softplus(-gap / s)
         gate = jax.nn.sigmoid(-gap / s)
-        c = 2.0 * restitution_damping_ratio(self.restitution) * jnp.sqrt(self.stiffness * scene.mass)
-        fs = self.stiffness * pen
+        k = jnp.asarray(self.stiffness, dt)
+        c = 2.0 * restitution_damping_ratio(jnp.asarray(self.restitution, dt)) * jnp.sqrt(k * scene.mass)
+        fs = k * pen
         fn = fs - c[:, None] * vn * gate
-        ft = -self.friction * fs[..., None] * vt / jnp.sqrt(jnp.sum(vt * vt, -1, keepdims=True)
-                                                             + self.slip ** 2)
+        ft = -jnp.asarray(self.friction, dt) * fs[..., None] * vt / jnp.sqrt(
+            jnp.sum(vt * vt, -1, keepdims=True) + jnp.asarray(self.slip, dt) ** 2)
         fp = (fn[..., None] * n + ft) * mask[..., None]
         return jnp.sum(fp, axis=1), jnp.sum(jnp.cross(r, fp), axis=1)

@@ -3,8 +3,9 @@
 * ``symplectic_euler``: kick P, L with the forces at the current state (world frame),
   contact, drift x with v = P/M and q with the exponential map of the world omega
   = I(q)^-1 L (left multiplication), renormalised. World L is stepped directly, so it
-  is conserved exactly without torque; the explicit orientation drift lets the energy
-  wander at O(dt) for fast asymmetric spin.
+  is conserved exactly without torque, but the explicit orientation drift (omega taken
+  at the old orientation) is first order and lets the kinetic energy drift at O(dt)
+  for fast asymmetric spin (it gained energy in our tests): prefer ``stable`` there.
 * ``rk4``: classical Runge-Kutta 4 on (x, q, P, L) with q' = 1/2 (0, omega) q, forces at
   every stage, q renormalised (smooth forces only: penalty contact, not impulses).
 * ``stable`` (default): the kick-drift above with the free rotation stepped by the
@@ -17,6 +18,8 @@
   fast-spinning asymmetric bodies; kept for comparison.
 """
 from __future__ import annotations
+
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +36,7 @@ def _mv(A, x):
     return jnp.einsum("bij,bj->bi", A, x)
 
 
-def _kick(scene, state, dt, kin, contact_ok=True):
+def _kick(scene, state, dt, kin):
     f, tau = scene.wrench(state, kin)
     P = state.P + dt * f
     L = state.L + dt * tau
@@ -58,27 +61,49 @@ def _skew(w):
                       jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
+def _residual(inv_inertia, Lb, dt, Y):
+    Mm = 0.5 * (Lb + Y)
+    return Y - Lb - dt * jnp.cross(Mm, _mv(inv_inertia, Mm))
+
+
+def _residual_jacobian(inv_inertia, Lb, dt, Y):
+    """dF/dY = I - dt/2 (-[w] + [M] I0^-1) with M = (Lb + Y)/2, w = I0^-1 M."""
+    Mm = 0.5 * (Lb + Y)
+    w = _mv(inv_inertia, Mm)
+    return jnp.eye(3, dtype=Lb.dtype) - 0.5 * dt * (-_skew(w) + _skew(Mm) @ inv_inertia)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3,))
+def _midpoint_momentum(inv_inertia, Lb, dt, iterations):
+    def newton(_, Y):
+        return Y - _mv(inv3(_residual_jacobian(inv_inertia, Lb, dt, Y)), _residual(inv_inertia, Lb, dt, Y))
+
+    Y0 = Lb + dt * jnp.cross(Lb, _mv(inv_inertia, Lb))      # explicit Euler guess
+    return jax.lax.fori_loop(0, iterations, newton, Y0)
+
+
+@_midpoint_momentum.defjvp
+def _midpoint_momentum_jvp(iterations, primals, tangents):
+    # implicit function theorem: J dY = -(dF/dp) dp at the converged Y (no
+    # differentiation through the Newton iterations)
+    A, Lb, dt = primals
+    Y = _midpoint_momentum(A, Lb, dt, iterations)
+    _, dF = jax.jvp(lambda a, l, h: _residual(a, l, h, Y), primals, tangents)
+    return Y, -_mv(inv3(_residual_jacobian(A, Lb, dt, Y)), dF)
+
+
 def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTON_ITERATIONS):
     """Implicit-midpoint torque-free step of body-frame momenta Lb (B, 3).
 
     Solves F(Y) = Y - Lb - dt (M x I0^-1 M) = 0, M = (Lb + Y)/2 (Euler's equations
     L_b' = L_b x omega_b) by a fixed number of Newton steps (a ``fori_loop``) from
     the explicit Euler guess; quadratic convergence reaches float64 round-off for
-    dt |omega| up to about 0.5. Returns the midpoint body
-    angular velocity w_m (B, 3); the exact update is then L_b' = cay(-dt w_m) L_b.
+    dt |omega| up to about 0.5. Derivatives use the implicit function theorem at the
+    solution. Returns the midpoint body angular velocity w_m (B, 3); the exact update
+    is then L_b' = cay(-dt w_m) L_b.
     """
-    eye = jnp.eye(3, dtype=Lb.dtype)
-
-    def newton(_, Y):
-        Mm = 0.5 * (Lb + Y)
-        w = _mv(inv_inertia, Mm)
-        F = Y - Lb - dt * jnp.cross(Mm, w)
-        # dF/dY = I - dt/2 ( -[w] + [M] I0^-1 )
-        J = eye - 0.5 * dt * (-_skew(w) + _skew(Mm) @ inv_inertia)
-        return Y - _mv(inv3(J), F)
-
-    Y0 = Lb + dt * jnp.cross(Lb, _mv(inv_inertia, Lb))      # explicit Euler guess
-    Y = jax.lax.fori_loop(0, iterations, newton, Y0)
+    dt = jnp.asarray(dt, Lb.dtype)
+    Y = _midpoint_momentum(inv_inertia, Lb, dt, int(iterations))
     return _mv(inv_inertia, 0.5 * (Lb + Y))
 
 
@@ -140,7 +165,9 @@ INTEGRATORS = {"symplectic_euler": _symplectic_euler, "rk4": _rk4, "stable": _st
 
 
 def step(scene, state, dt, integrator: str):
-    """One step of the named integrator (see module docstring)."""
+    """One step of the named integrator (see module docstring). The particle core's
+    integrator objects are accepted by name (``jaxpba.RK4()`` -> ``"rk4"``)."""
+    integrator = getattr(integrator, "name", integrator)
     try:
         fn = INTEGRATORS[integrator]
     except (KeyError, TypeError):

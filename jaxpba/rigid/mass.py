@@ -65,7 +65,8 @@ def check_mesh(vertices, faces) -> np.ndarray:
         e = order[dup[0] + 1]
         i, j = directed[e]
         raise ValueError(f"faces[{face_of[e]}]: inconsistent winding, directed edge ({i}, {j}) "
-                         f"is used by two faces (faces {face_of[order[dup[0]]]} and {face_of[e]})")
+                         f"is used by two faces (faces {face_of[order[dup[0]]]} and {face_of[e]}; "
+                         "or the edge is non-manifold)")
     rev = directed[:, 1].astype(np.int64) * n + directed[:, 0]
     pos = np.searchsorted(ks, rev)
     found = (pos < ks.size) & (ks[np.minimum(pos, ks.size - 1)] == rev)

@@ -127,5 +127,5 @@ def from_matrix(R) -> jnp.ndarray:
 def angle_between(a, b) -> jnp.ndarray:
     """Rotation angle (radians, (...)) of ``conj(a) * b``: the orientation error."""
     d = multiply(conjugate(a), b)
-    s = jnp.sqrt(jnp.sum(d[..., 1:] ** 2, axis=-1) + 1e-300)
+    s = jnp.sqrt(jnp.sum(d[..., 1:] ** 2, axis=-1) + jnp.finfo(d.dtype).tiny)
     return 2.0 * jnp.arctan2(s, jnp.abs(d[..., 0]))

@@ -241,6 +241,7 @@ def make_scene(bodies: Sequence[RigidBody], *, effects: Sequence = (), contact: 
         n = p.shape[0]
         pts.append(jnp.concatenate([p, jnp.zeros((K - n, 3), dtype)]))
         mask.append(jnp.asarray(np.r_[np.ones(n), np.zeros(K - n)], dtype))
+    integrator = getattr(integrator, "name", integrator)   # core integrator objects by name
     if integrator not in _int.INTEGRATORS:
         raise ValueError(f"integrator: unknown rigid integrator {integrator!r}; choose one of {sorted(_int.INTEGRATORS)}")
     effects = tuple(_adapt(e) for e in effects)

@@ -5,7 +5,6 @@ Everything here runs on the host, outside ``jit``: arrays are converted with
 """
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,8 +12,8 @@ from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["matplotlib", "new_figure", "ffmpeg_available", "render_frames", "write_frames", "tile", "frame_indices",
-           "VIZ_HINT", "save_figure"]
+__all__ = ["matplotlib", "new_figure", "figure_png", "show", "ffmpeg_available", "render_frames", "write_frames",
+           "tile", "frame_indices", "VIZ_HINT", "save_figure"]
 
 VIZ_HINT = "jaxpba.viz needs matplotlib and pillow: pip install 'jaxpba[viz]'"
 
@@ -35,7 +34,36 @@ def new_figure(figsize=(5.0, 4.0), dpi=80):
     from matplotlib.figure import Figure
     fig = Figure(figsize=figsize, dpi=dpi)
     FigureCanvasAgg(fig)
+    fig._repr_png_ = lambda: figure_png(fig)  # shows inline in notebooks without pyplot
     return fig
+
+
+def figure_png(fig, dpi=None) -> bytes:
+    """PNG bytes of a figure."""
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def show(obj):
+    """Something a notebook displays: a Figure, or a written ``.png``/``.gif``/``.mp4`` path
+    (IPython Image/Video objects; the PNG bytes or the path outside IPython)."""
+    try:
+        from IPython.display import Image, Video
+    except ImportError:
+        Image = Video = None
+    if hasattr(obj, "savefig"):
+        data = figure_png(obj)
+        return Image(data=data, format="png") if Image else data
+    p = Path(obj)
+    if not p.exists():
+        raise FileNotFoundError(str(p))
+    if Image is None:
+        return p
+    if p.suffix.lower() == ".mp4":
+        return Video(str(p), embed=True)
+    return Image(filename=str(p))
 
 
 def pil_image():
@@ -139,7 +167,3 @@ def save_figure(fig, path, dpi=None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     return path
-
-
-def env_small() -> bool:
-    return os.environ.get("JAXPBA_SMALL", "") not in ("", "0")

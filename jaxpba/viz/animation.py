@@ -12,7 +12,7 @@ indices), ``title``, ``grid`` (frames in a ``.png`` grid, default 6) and ``ncols
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional
 
 import numpy as np
 
@@ -42,8 +42,9 @@ def _indices(F, path, max_frames, frames, grid):
     return B.frame_indices(F, max_frames, frames)
 
 
-def _limits(P, pad=0.05):
-    """Per-axis (lo, hi) over all frames, padded, with equal extents not forced."""
+def _limits(P, pad=0.05, cube=True):
+    """Per-axis (lo, hi) over all frames, padded: the same span on every axis (``cube``,
+    for 3D views), else each axis its own span (at least ``pad`` of the largest)."""
     P = P.reshape(-1, P.shape[-1])
     P = P[np.all(np.isfinite(P), axis=1)]
     if P.size == 0:
@@ -51,8 +52,9 @@ def _limits(P, pad=0.05):
     lo, hi = P.min(0), P.max(0)
     span = max(float(np.max(hi - lo)), 1e-9)
     c = 0.5 * (lo + hi)
-    half = 0.5 * span * (1 + 2 * pad)
-    return [(float(ci - half), float(ci + half)) for ci in c]
+    spans = np.full_like(c, span) if cube else np.maximum(hi - lo, pad * span)
+    half = 0.5 * spans * (1 + 2 * pad)
+    return [(float(ci - h), float(ci + h)) for ci, h in zip(c, half)]
 
 
 def _perm(up):
@@ -111,7 +113,7 @@ def animate_particles(x, path, *, edges=None, times=None, view: str = "2d", axes
         vals = np.broadcast_to(vals, (F, N))
     idx = _indices(F, path, max_frames, frames, grid)
     fig = B.new_figure(figsize, dpi)
-    lim = limits or _limits(X)
+    lim = limits or _limits(X, cube=view == "3d")
     if view == "3d":
         if d != 3:
             raise ValueError("view='3d' needs (F, N, 3) positions")
@@ -248,9 +250,11 @@ def animate_mesh(vertices, faces, path, *, values=None, times=None, view: str = 
             lo, hi = clim or ((float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0))
             norm = Normalize(lo, hi if hi > lo else lo + 1e-12)
     cm = colormaps[cmap]
+    if log:  # zero (e.g. unstrained) values: the lowest colour, not transparent
+        cm = cm.with_extremes(bad=cm(0.0), under=cm(0.0))
     fc_static = None if face_colors is None else np.asarray(face_colors, np.float64)
     fig = B.new_figure(figsize, dpi)
-    lim = limits or _limits(X)
+    lim = limits or _limits(X, cube=view == "3d")
     if view == "2d":
         from matplotlib.collections import PolyCollection
         a0, a1 = axes

@@ -34,7 +34,8 @@ def plot_diagnostics(diag: Mapping[str, Any], path=None, *, times=None, dpi: int
       diag: what :func:`jaxpba.diagnostics` returns (or any dict of per-frame arrays):
         scalar series (F,) are energies [J] (``total`` drawn bold); (F, 3) series named
         ``*momentum*`` are drawn per component; ``times`` (F,) is the x axis.
-      drift: add a panel with the relative drift of the total energy (E - E0) / |E0|.
+      drift: add a panel with the drift of the total energy, (E - E0) relative to the
+        largest energy of any series (kinetic, potential, ...).
     """
     d = {k: np.asarray(v) for k, v in diag.items()}
     t = np.asarray(times) if times is not None else d.pop("times", None)
@@ -61,10 +62,11 @@ def plot_diagnostics(diag: Mapping[str, Any], path=None, *, times=None, dpi: int
     i = 1
     if drift and total_key:
         E = scalars[total_key].astype(np.float64)
-        scale = max(abs(E[0]), np.abs(E).max(), 1e-300)
+        # relative to the largest energy in the budget (a total near 0 is common)
+        scale = max(max(float(np.nanmax(np.abs(v))) for v in scalars.values()), 1e-300)
         axs[i].plot(t, (E - E[0]) / scale, color="k")
         axs[i].set_xlabel(xl)
-        axs[i].set_ylabel("(E - E0) / max|E|")
+        axs[i].set_ylabel("(E - E0) / max energy")
         axs[i].set_title("total energy drift")
         axs[i].grid(alpha=0.3)
         i += 1
@@ -74,7 +76,7 @@ def plot_diagnostics(diag: Mapping[str, Any], path=None, *, times=None, dpi: int
             short = "P" if "linear" in k else ("L" if "angular" in k else k)
             for c in range(v.shape[1]):
                 ax.plot(t, v[:, c], label=f"{short}_{'xyz'[c] if v.shape[1] <= 3 else c}",
-                        ls="-" if short == "P" else "--")
+                        ls="-" if short == "P" else "--", color=f"C{c % 10}")
         ax.set_xlabel(xl)
         ax.set_ylabel("momentum [kg m/s], [kg m^2/s]")
         ax.set_title("linear (P) and angular (L) momentum")
@@ -96,12 +98,15 @@ def _get(h, names):
 def history_arrays(history) -> Dict[str, Any]:
     """Normalise a fitting history to ``{"iteration", "loss", "grad_norm", "params"}``.
 
-    Accepts a dict (or object) of per-iteration sequences (``loss``/``losses``,
+    Accepts a :class:`jaxpba.fit.FitResult` or its ``History``, a dict (or object) of
+    per-iteration sequences (``loss``/``losses``,
     ``grad_norm``/``grad_norms``/``gnorm``, ``params``/``parameters``, optional
     ``iteration``/``step``), or a list of per-iteration records with those keys.
     ``params`` stays a list of pytrees (or a pytree with a leading iteration axis).
     """
-    if isinstance(history, (list, tuple)) and history and (isinstance(history[0], Mapping) or hasattr(history[0], "loss")):
+    if not isinstance(history, (Mapping, list)) and hasattr(history, "history") and not hasattr(history, "loss_history"):
+        history = history.history  # a fit result (jaxpba.fit.FitResult)
+    if isinstance(history, list) and history and (isinstance(history[0], Mapping) or hasattr(history[0], "loss")):
         recs = list(history)
         pick = lambda names: (None if _get(recs[0], names) is None else [_get(r, names) for r in recs])
         h = {"loss": pick(("loss", "value")), "grad_norm": pick(("grad_norm", "gnorm", "gradient_norm")),
@@ -221,7 +226,7 @@ def plot_parameters(history, path=None, *, target_params=None, dpi: int = 90, fi
 
 
 def plot_trajectory_fit(target, fitted, path=None, *, times=None, initial=None, particles: Optional[Sequence[int]] = None,
-                        components=(0, 1), max_particles: int = 4, dpi: int = 90, figsize=None,
+                        components=None, max_particles: int = 4, dpi: int = 90, figsize=None,
                         title: Optional[str] = None):
     """Target against fitted trajectory: chosen coordinates of a few particles over time
     (target dashed black, fitted solid, optional ``initial`` guess dotted), plus the
@@ -230,7 +235,7 @@ def plot_trajectory_fit(target, fitted, path=None, *, times=None, initial=None, 
     Args:
       target, fitted: (F, N, D) positions (or (F, D) / (F,) series).
       particles: which particles (default: up to ``max_particles`` spread over N).
-      components: which coordinates to show (default x and y).
+      components: which coordinates to show (default: the two that move most).
     """
     T = np.asarray(target, np.float64)
     Y = np.asarray(fitted, np.float64)
@@ -249,6 +254,9 @@ def plot_trajectory_fit(target, fitted, path=None, *, times=None, initial=None, 
     T, Y, I0 = norm3(T), norm3(Y), norm3(I0)
     F, N, D = T.shape
     t = np.arange(F) if times is None else np.asarray(times)
+    if components is None:
+        rng = np.ptp(T, axis=0).max(axis=0)  # (D,) range over time of each coordinate
+        components = sorted(np.argsort(-rng)[: min(2, D)].tolist())
     comps = [c for c in components if c < D] or [0]
     ps = list(particles) if particles is not None else sorted(set(np.linspace(0, N - 1, min(N, max_particles)).astype(int)))
     fig = B.new_figure(figsize or (4.2 * (len(comps) + 1), 3.4), 80)
@@ -266,13 +274,15 @@ def plot_trajectory_fit(target, fitted, path=None, *, times=None, initial=None, 
         ax.legend(fontsize=7)
     ax = fig.add_subplot(1, len(comps) + 1, len(comps) + 1)
     err = np.abs(Y - T).reshape(F, -1).max(1)
-    ax.plot(t, err, color="C3", label="fitted")
+    logy = np.any(err > 0)
+    mask = lambda e: np.where(e > 0, e, np.nan) if logy else e
+    ax.plot(t, mask(err), color="C3", label="fitted")
     if I0 is not None:
-        ax.plot(t, np.abs(I0 - T).reshape(F, -1).max(1), color="0.5", ls=":", label="initial")
+        ax.plot(t, mask(np.abs(I0 - T).reshape(F, -1).max(1)), color="0.5", ls=":", label="initial")
     ax.set_xlabel("time [s]" if times is not None else "frame")
     ax.set_ylabel("max |x - x_target| [m]")
     ax.set_title("trajectory error")
-    if np.all(err > 0):
+    if logy:
         ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)

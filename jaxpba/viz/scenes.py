@@ -212,9 +212,14 @@ def animate(scene, traj, path, **kw) -> Path:
     (:func:`~jaxpba.viz.animate_particles`, :func:`~jaxpba.viz.animate_mesh`,
     :func:`~jaxpba.viz.animate_rigid`, :func:`~jaxpba.viz.animate_field`), plus
     ``quantity`` for FEM (``"energy_density"``/``"energy"``/``"stress"``/None) and fluids
-    (``"vorticity"``/``"speed"``/scalar name), ``shapes`` for rigid bodies.
+    (``"vorticity"``/``"speed"``/scalar name), ``shapes`` for rigid bodies. At most
+    ``max_frames`` (default 120) evenly spaced frames are drawn. For an ensemble
+    (:mod:`jaxpba.ensemble`: leaves with a leading member axis) pass ``member=i``.
     """
+    scene, traj = _member(scene, traj, kw.pop("member", None))
     kind = scene_kind(scene)
+    if kw.get("frames") is None:
+        kw.setdefault("max_frames", 120)
     if kind in ("particles", "passive"):
         return _particles(scene, traj, path, **kw)
     if kind in ("fem", "plastic"):
@@ -240,10 +245,26 @@ def _frames_only(traj, frames=None):
                       first_nonfinite=traj.first_nonfinite)
 
 
-def energy_series(scene, traj) -> Dict[str, np.ndarray]:
-    """Per-frame energies [J] and momenta of a trajectory, for :func:`plot_diagnostics`."""
+def _member(scene, traj, member):
+    """Member ``member`` of an ensemble scene/trajectory (leading member axis on every leaf)."""
+    import jax
+    ens = np.ndim(traj.times) == 2
+    if member is None:
+        if ens:
+            raise ValueError("traj: an ensemble trajectory (times of shape (B, F)); pass member=i to pick one")
+        return scene, traj
+    if not ens:
+        raise ValueError("member: given, but traj is not an ensemble trajectory")
+    pick = lambda t: jax.tree_util.tree_map(lambda a: a[member], t)
+    return pick(scene), pick(traj)
+
+
+def energy_series(scene, traj, member: Optional[int] = None) -> Dict[str, np.ndarray]:
+    """Per-frame energies [J] and momenta of a trajectory, for :func:`plot_diagnostics`
+    (``member=i`` picks one member of an ensemble)."""
     import jax
     import jax.numpy as jnp
+    scene, traj = _member(scene, traj, member)
     kind = scene_kind(scene)
     if kind in ("particles", "fem"):
         from ..diagnostics import diagnostics
@@ -282,6 +303,6 @@ def energy_series(scene, traj) -> Dict[str, np.ndarray]:
 def plot_energy(scene, traj, path=None, **kw):
     """Energy and momentum diagnostics of a trajectory of any supported scene (a Figure;
     saved to ``path`` if given). See :func:`~jaxpba.viz.plot_diagnostics`."""
-    d = energy_series(scene, traj)
+    d = energy_series(scene, traj, kw.pop("member", None))
     kw.setdefault("drift", any(k in d for k in ("total", "energy")))
     return P.plot_diagnostics(d, path, **kw)

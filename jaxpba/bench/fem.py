@@ -1,0 +1,226 @@
+"""FEM benchmarks: ``python -m jaxpba.bench fem [--sizes 6,9,12] [--steps 30] [--quick]``.
+
+1. Implicit step cost. A soft box (E = 1e5 Pa, nu = 0.4, rho = 1000 kg/m^3, stable
+   neo-Hookean, 0.5 m cube of n^3 cells, 6 n^3 tetrahedra) falls from 0.1 m onto the
+   ground; dt = 1/60 s; :class:`jaxpba.fem.FEMImplicitEuler`, Newton to a relative
+   residual of 1e-6 (float64: float32 round-off stalls Newton near 1e-4). Reported per
+   size: ms per step, ms per Newton iteration, Newton and CG iterations per step, peak
+   RSS, compile time; at the smallest size also the generic :class:`jaxpba.ImplicitEuler`
+   (which rebuilds the projected stiffness in every CG product) as the baseline ratio.
+2. Work-precision. A cantilever beam (1 x 0.1 x 0.1 m, E = 1e5, nu = 0.3, rho = 100,
+   released from rest with a bending velocity) simulated for 0.5 s. Time-step sweep at a
+   fixed mesh (error: tip trajectory vs a dt = 1e-4 symplectic float64 reference on the
+   same mesh) for FEMImplicitEuler and symplectic Euler; resolution sweep at a small dt
+   (error vs the finest mesh). Written as fem.json / fem.md / fem.png to ``out_dir()``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .common import best_time, log, out_dir, peak_rss_mb, report
+
+
+def _box_scene(n, dtype):
+    import jaxpba as jp
+    import jaxpba.fem as fem
+    mesh = fem.box(n, n, n, size=(0.5, 0.5, 0.5), origin=(0.0, 0.1, 0.0), dtype=dtype)
+    el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=1e5, poisson=0.4, density=1000.0)
+    m = fem.lumped_mass(mesh, 1000.0)
+    scene = jp.Scene.create(np.asarray(mesh.rest), mass=np.asarray(m), dtype=dtype,
+                            effects=[jp.Gravity.create(dtype=dtype), el],
+                            colliders=[jp.GroundPlane.create(restitution=0.0, friction=0.5)])
+    return mesh, scene
+
+
+def _runner(scene, steps, dt, rtol=1e-6):
+    """jit(state -> (x, v, newton per step, cg per step, residual per step))."""
+    import jaxpba.fem as fem
+    from jaxpba.contact import project_contacts
+
+    def run(scene, x, v):
+        def body(c, _):
+            x, v, t = c
+            x1, v1, info = fem.implicit_euler_step(scene, x, v, t, dt, rtol=rtol, cg_tol=1e-4, newton_iters=12,
+                                                   cg_maxiter=500)
+            for col in scene.colliders:
+                x1, v1 = project_contacts(col, x1, v1, scene.free)
+            return (x1, v1, t + dt), (info["newton"], info["cg"], info["residual"])
+        (x, v, _), (nw, ncg, res) = jax.lax.scan(body, (x, v, jnp.zeros((), x.dtype)), None, length=steps)
+        return x, v, nw, ncg, res
+    return jax.jit(run)
+
+
+def bench_step(sizes, steps):
+    import jaxpba as jp
+    dt = 1.0 / 60.0
+    out = []
+    for n in sizes:
+        mesh, scene = _box_scene(n, np.float64)
+        s0 = scene.initial_state()
+        run = _runner(scene, steps, dt)
+        t0 = time.perf_counter()
+        comp, best, (x, v, nw, ncg, res) = best_time(run, scene, s0.x, s0.v, repeats=2)
+        nw, ncg, res = np.asarray(nw), np.asarray(ncg), np.asarray(res)
+        rec = {"case": "falling_box", "n": n, "tets": mesh.num_elements, "vertices": mesh.num_vertices,
+               "steps": steps, "ms_per_step": 1e3 * best / steps, "ms_per_newton": 1e3 * best / max(nw.sum(), 1),
+               "newton_per_step": float(nw.mean()), "cg_per_newton": float(ncg.sum() / max(nw.sum(), 1)),
+               "max_rel_residual": float(res.max()), "compile_s": comp - best, "peak_rss_mb": peak_rss_mb(),
+               "min_y": float(np.asarray(x)[:, 1].min())}
+        log(f"fem: box n={n} ({mesh.num_elements} tets): {rec['ms_per_step']:.1f} ms/step, "
+            f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
+            f"{rec['cg_per_newton']:.0f} CG/Newton, rss {rec['peak_rss_mb']:.0f} MB")
+        out.append(rec)
+    # baseline: the generic ImplicitEuler of the core on the smallest size, same scene
+    n = sizes[0]
+    mesh, scene = _box_scene(n, np.float64)
+    s0 = scene.initial_state()
+    k = max(2, steps // 5)
+    for name, integ in (("fem_implicit_euler", None), ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
+        import jaxpba.fem as fem
+        integ = integ or fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)
+        f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
+        comp, best, _ = best_time(f, scene, s0, repeats=1)
+        out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,
+                    "steps": k, "ms_per_step": 1e3 * best / k})
+        log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
+    return out
+
+
+def _beam_scene(n, dtype):
+    import jaxpba as jp
+    import jaxpba.fem as fem
+    mesh = fem.beam(n, 1.0, 0.1, dim=3, dtype=dtype)
+    el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=1e5, poisson=0.3, density=100.0)
+    m = fem.lumped_mass(mesh, 100.0)
+    X = np.asarray(mesh.rest)
+    pinned = np.flatnonzero(X[:, 0] < 1e-9)
+    tip = np.flatnonzero(X[:, 0] > 1 - 1e-9)
+    scene = jp.Scene.create(X, mass=np.asarray(m), pinned=pinned, effects=[el], dtype=dtype)
+    v0 = np.zeros_like(X)
+    v0[:, 1] = 0.5 * (X[:, 0] ** 2)          # bending velocity, tip 0.5 m/s
+    return mesh, scene, scene.initial_state(velocities=v0), tip
+
+
+def _tip_traj(scene, st, tip, T, dt, integ, frames=20):
+    import jaxpba as jp
+    steps = int(round(T / dt))
+    dt = T / steps
+    save_every = max(1, steps // frames)
+    steps = save_every * (steps // save_every)
+    f = jax.jit(lambda sc, s: jp.simulate(sc, s, dt, steps, integrator=integ, save_every=save_every,
+                                          save=lambda q: jnp.mean(q.x[tip, 1])).frames)
+    comp, best, y = best_time(f, scene, st, repeats=1)
+    return np.asarray(y), best, dt, steps
+
+
+def bench_work_precision(quick):
+    import jaxpba.fem as fem
+    T = 0.5
+    res = []
+    implicit = fem.FEMImplicitEuler(rtol=1e-10, cg_tol=1e-8, newton_iters=10)
+    n = 1
+    mesh, scene, st, tip = _beam_scene(n, np.float64)
+    ref, _, _, _ = _tip_traj(scene, st, tip, T, 1e-4, "symplectic_euler")
+    scale = np.abs(ref).max()
+    log(f"fem: work-precision reference ({mesh.num_elements} tets), max tip {scale:.3f} m")
+    dts = [1e-2, 3e-3, 1e-3] if quick else [2e-2, 1e-2, 3e-3, 1e-3, 3e-4]
+    for name, integ, dd in (("fem_implicit_euler", implicit, dts), ("symplectic_euler", "symplectic_euler",
+                                                                     [d for d in dts if d <= 1e-3] + [5e-4])):
+        for dt in dd:
+            y, wall, dt, steps = _tip_traj(scene, st, tip, T, dt, integ)
+            err = float(np.abs(y - ref[: len(y)]).max()) if np.isfinite(y).all() else float("inf")
+            res.append({"case": "work_precision_dt", "method": name, "tets": mesh.num_elements, "dt": dt,
+                        "steps": steps, "error_m": err, "rel_error": err / scale, "wall_s": wall})
+            log(f"fem: {name} dt={dt:.1e}: error {err:.2e} m, {wall * 1e3:.0f} ms")
+    # resolution sweep, implicit at dt = 1e-3 vs the finest mesh
+    ns = [1, 2] if quick else [1, 2, 3]
+    trajs = {}
+    for n in ns:
+        mesh, scene, st, tip = _beam_scene(n, np.float64)
+        y, wall, dt, steps = _tip_traj(scene, st, tip, T, 2e-3, implicit)
+        trajs[n] = (y, wall, mesh.num_elements)
+    yf = trajs[ns[-1]][0]
+    for n in ns[:-1]:
+        y, wall, ne = trajs[n]
+        err = float(np.abs(y - yf).max())
+        res.append({"case": "work_precision_mesh", "method": "fem_implicit_euler", "n": n, "tets": ne, "dt": 2e-3,
+                    "error_m": err, "rel_error": err / np.abs(yf).max(), "wall_s": wall})
+        log(f"fem: mesh n={n} ({ne} tets): error vs n={ns[-1]} {err:.2e} m, {wall * 1e3:.0f} ms")
+    res.append({"case": "work_precision_mesh", "method": "fem_implicit_euler", "n": ns[-1],
+                "tets": trajs[ns[-1]][2], "dt": 2e-3, "error_m": 0.0, "rel_error": 0.0,
+                "wall_s": trajs[ns[-1]][1], "reference": True})
+    return res
+
+
+def _write(results):
+    od = out_dir()
+    files = [od / "fem.json", od / "fem.md"]
+    files[0].write_text(json.dumps(results, indent=1, default=float))
+    L = ["# FEM benchmarks", "", "## Implicit step, falling soft box (float64, dt = 1/60 s, Newton rel. residual 1e-6)", "",
+         "| tets | ms/step | ms/Newton | Newton/step | CG/Newton | peak RSS [MB] |", "|---|---|---|---|---|---|"]
+    for r in results:
+        if r["case"] == "falling_box":
+            L.append(f"| {r['tets']} | {r['ms_per_step']:.1f} | {r['ms_per_newton']:.1f} | {r['newton_per_step']:.2f} | "
+                     f"{r['cg_per_newton']:.0f} | {r['peak_rss_mb']:.0f} |")
+    L += ["", "| baseline | tets | ms/step |", "|---|---|---|"]
+    for r in results:
+        if r["case"] == "integrator_baseline":
+            L.append(f"| {r['integrator']} | {r['tets']} | {r['ms_per_step']:.1f} |")
+    L += ["", "## Work-precision, vibrating cantilever (tip trajectory error)", "",
+          "| sweep | method | tets | dt [s] | error [m] | rel. error | wall [ms] |", "|---|---|---|---|---|---|---|"]
+    for r in results:
+        if r["case"].startswith("work_precision"):
+            L.append(f"| {r['case'][15:]} | {r['method']} | {r['tets']} | {r['dt']:.1e} | {r['error_m']:.2e} | "
+                     f"{r['rel_error']:.2e} | {1e3 * r['wall_s']:.0f} |")
+    files[1].write_text("\n".join(L) + "\n")
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+        box = [r for r in results if r["case"] == "falling_box"]
+        ax[0].loglog([r["tets"] for r in box], [r["ms_per_step"] for r in box], "o-", label="ms / step")
+        ax[0].loglog([r["tets"] for r in box], [r["ms_per_newton"] for r in box], "s-", label="ms / Newton it.")
+        t = np.array([r["tets"] for r in box], float)
+        if len(t):
+            ax[0].loglog(t, box[0]["ms_per_step"] * t / t[0], "k:", label="linear")
+        ax[0].set_xlabel("tetrahedra"); ax[0].set_ylabel("ms"); ax[0].legend(); ax[0].set_title("implicit step")
+        for m in ("fem_implicit_euler", "symplectic_euler"):
+            rs = [r for r in results if r["case"] == "work_precision_dt" and r["method"] == m and np.isfinite(r["error_m"])]
+            ax[1].loglog([r["wall_s"] for r in rs], [max(r["error_m"], 1e-16) for r in rs], "o-", label=m)
+        ax[1].set_xlabel("wall [s]"); ax[1].set_ylabel("tip error [m]"); ax[1].legend(); ax[1].set_title("dt sweep")
+        rs = [r for r in results if r["case"] == "work_precision_mesh" and not r.get("reference")]
+        ax[2].loglog([r["wall_s"] for r in rs], [max(r["error_m"], 1e-16) for r in rs], "o-")
+        for r in rs:
+            ax[2].annotate(f"{r['tets']} tets", (r["wall_s"], r["error_m"]))
+        ax[2].set_xlabel("wall [s]"); ax[2].set_ylabel("tip error vs finest [m]"); ax[2].set_title("mesh sweep")
+        for a in ax:
+            a.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(od / "fem.png", dpi=90)
+        plt.close(fig)
+        files.append(od / "fem.png")
+    except ImportError:
+        log("matplotlib missing: no PNG")
+    return [str(f) for f in files]
+
+
+def main(argv):
+    ap = argparse.ArgumentParser(prog="python -m jaxpba.bench fem")
+    ap.add_argument("--sizes", default="6,9,12,16,20", help="box cells per side (6 n^3 tets each)")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--quick", action="store_true", help="smaller work-precision sweeps")
+    ap.add_argument("--skip-wp", action="store_true", help="skip the work-precision sweep")
+    a = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    results = bench_step([int(s) for s in a.sizes.split(",")], a.steps)
+    if not a.skip_wp:
+        results += bench_work_precision(a.quick)
+    files = _write(results)
+    return report("fem", results, files=files)

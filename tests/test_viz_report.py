@@ -1,0 +1,99 @@
+"""The accuracy-vs-time report: reading family benchmark records, the answers, the page
+(synthetic records; the real benchmarks run with ``python -m jaxpba.bench report``)."""
+import json
+import sys
+import types
+
+import pytest
+
+from jaxpba.bench import report as R
+
+pytest.importorskip("matplotlib")
+
+
+def doc_two_methods():
+    res = []
+    for dt in (0.1, 0.01, 0.001):
+        res.append({"problem": "osc", "method": "euler", "dt": dt, "steps": int(1 / dt), "error_m": dt,
+                    "wall_s": 1e-3 / dt})
+        res.append({"problem": "osc", "method": "rk4", "dt": dt, "steps": int(1 / dt), "error_m": dt ** 4,
+                    "wall_s": 4e-3 / dt})
+    res.append({"problem": "osc", "method": "bad", "dt": 0.1, "error_m": None, "wall_s": 1e-3})  # diverged
+    res.append({"kind": "throughput", "n": 10, "steps_per_s": 5.0})  # not work-precision: dropped
+    return {"benchmark": "fake", "results": res}
+
+
+def test_normalise_finds_fields():
+    recs = R.normalise("fake", doc_two_methods())
+    assert len(recs) == 7 and {r["method"] for r in recs} == {"euler", "rk4", "bad"}
+    assert all(r["step_key"] == "dt" for r in recs if r["method"] != "bad")
+    assert [r for r in recs if r["method"] == "bad"][0]["error"] == float("inf")
+    # other spellings: a unit-suffixed error, ms timings, a varying resolution, a reference record
+    other = {"results": [{"case": "mesh", "method": "fem", "n": n, "dt": 2e-3, "rel_error": 1.0 / n, "wall_ms": 10.0 * n}
+                         for n in (1, 2, 4)] + [{"case": "mesh", "method": "fem", "n": 8, "dt": 2e-3, "rel_error": 0.0,
+                                                 "wall_ms": 80.0, "reference": True}]
+             + [{"kind": "work_precision", "method": "stable", "dt": 0.01, "orientation_rad": 0.1, "wall_s": 0.2}]}
+    recs = R.normalise("x", other)
+    mesh = [r for r in recs if r["problem"] == "mesh"]
+    assert len(mesh) == 3 and all(r["step_key"] == "n" for r in mesh) and mesh[0]["wall_s"] == pytest.approx(0.01)
+    rig = [r for r in recs if r["method"] == "stable"][0]
+    assert rig["error_key"] == "orientation_rad" and rig["problem"] == "x"
+
+
+def test_answers_fastest_and_next_digit():
+    recs = R.normalise("fake", doc_two_methods())
+    a = R.analyse(recs)
+    rows = {round(r["target_error"], 15): r for r in a["rows"]}  # 12 decades: every other one
+    assert sorted(rows) == [1e-11, 1e-9, 1e-7, 1e-5, 1e-3, 1e-1]
+    # 1e-1: euler at dt = 0.1 (0.01 s) beats rk4 (0.04 s); the next digit is rk4 at dt = 0.1, 4x
+    r = rows[1e-1]
+    assert (r["method"], r["step"], r["next_digit_method"]) == ("euler", "dt = 0.1", "rk4")
+    assert r["next_digit_cost"] == pytest.approx(4.0)
+    # 1e-3: rk4 at dt = 0.1 (error 1e-4) already has the next digit: 1x
+    r = rows[1e-3]
+    assert (r["method"], r["next_digit_step"]) == ("rk4", "dt = 0.1") and r["next_digit_cost"] == pytest.approx(1.0)
+    # 1e-8 -> 1e-9 needs rk4 at dt = 0.001 instead of 0.01: 10x the time
+    assert R.fastest(recs, 1e-9)["wall_s"] / R.fastest(recs, 1e-8)["wall_s"] == pytest.approx(10.0)
+    assert R.fastest(recs, 1e-13) is None
+    m = {x["method"]: x for x in a["methods"]}
+    assert m["rk4"]["order"] == pytest.approx(4.0) and m["euler"]["order"] == pytest.approx(1.0)
+    assert m["euler"]["cost_per_digit"] == pytest.approx(10.0) and m["rk4"]["cost_per_digit"] == pytest.approx(10 ** 0.25)
+    assert m["bad"]["diverged"] == 1
+
+
+def test_page_and_rerender(tmp_path):
+    recs = R.normalise("fake", doc_two_methods())
+    status = {"fake": {"status": "ok", "records": len(recs), "seconds": 1.0},
+              "fluids": {"status": "missing", "reason": "no module jaxpba.bench.fluids yet"}}
+    answers, files = R.build(recs, status, tmp_path, quick=True, env={"device": "cpu"}, elapsed=1.0)
+    page = (tmp_path / R.PAGE).read_text()
+    assert "| fluids | missing | no module jaxpba.bench.fluids yet |" in page
+    assert f"![work-precision]({R.OVERVIEW})" in page and "fake_osc.png" in page and "| 1.0e-03 | rk4 | dt = 0.1 |" in page
+    for name in (R.OVERVIEW, "fake_osc.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert any(a.get("target_error") == pytest.approx(1e-3) for a in answers)
+    doc = R.main(["--from-json", str(tmp_path / "results.json"), "--out", str(tmp_path / "again"),
+                  "--families", "fake", "fluids"])
+    assert doc["benchmark"] == "report" and (tmp_path / "again" / R.PAGE).exists()
+    json.dumps(doc, default=float)
+
+
+def test_missing_and_failing_families(tmp_path, monkeypatch):
+    assert R.run_family("no_such_family_xyz", True, tmp_path)["status"] == "missing"
+    bad = types.ModuleType("jaxpba.bench._fake_failing")
+    bad.main = lambda argv: 1 / 0
+    monkeypatch.setitem(sys.modules, "jaxpba.bench._fake_failing", bad)
+    st = R.run_family("_fake_failing", True, tmp_path)
+    assert st["status"] == "failed" and "ZeroDivisionError" in st["reason"]
+    ok = types.ModuleType("jaxpba.bench._fake_ok")
+    seen = []
+
+    def main(argv):  # a family without --quick: argparse exits 2, the report retries without it
+        if "--quick" in argv:
+            raise SystemExit(2)
+        seen.append(list(argv))
+        return doc_two_methods()
+    ok.main = main
+    monkeypatch.setitem(sys.modules, "jaxpba.bench._fake_ok", ok)
+    st = R.run_family("_fake_ok", True, tmp_path)
+    assert st["status"] == "ok" and seen == [[]] and len(st["doc"]["results"]) == 8
