@@ -302,3 +302,35 @@ def test_fluid_3d_slice(tmp_path):
     d = viz.fluid_frames(scene, traj, "vorticity")
     assert d["field"].shape == (2, 4, 4)
     is_gif(viz.animate(scene, traj, tmp_path / "f3.gif", **SMALL), 2)
+
+
+def test_show_and_inline_figures(tmp_path):
+    fig = viz.plot_diagnostics({"kinetic": np.ones(3)})
+    assert fig._repr_png_()[:8] == PNG  # figures display inline in notebooks, without pyplot
+    shown = viz.show(fig)
+    data = getattr(shown, "data", shown)
+    assert data[:8] == PNG
+    p = viz.animate_particles(np.random.rand(2, 3, 3), tmp_path / "s.gif", **SMALL)
+    assert viz.show(p) is not None
+    with pytest.raises(FileNotFoundError):
+        viz.show(tmp_path / "missing.gif")
+
+
+def test_mp4_pipe_with_stand_in_ffmpeg(tmp_path, monkeypatch):
+    """The ffmpeg invocation (raw RGB frames on stdin, libx264 then mpeg4 fallback), with a
+    stand-in ffmpeg that records its input (the real one is exercised by test_mp4)."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    fake = bindir / "ffmpeg"
+    fake.write_text("#!/bin/sh\n"
+                    "for a in \"$@\"; do last=\"$a\"; done\n"
+                    "case \"$*\" in *libx264*) exit 1;; esac\n"
+                    "size=$(wc -c)\n"
+                    "printf '\\000\\000\\000\\030ftypisom' > \"$last\"; echo \"$size $*\" > \"$last.log\"\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}:{__import__('os').environ['PATH']}")
+    p = viz.animate_particles(np.random.rand(3, 4, 3), tmp_path / "a.mp4", dpi=20, figsize=(2.0, 2.0))
+    assert open(p, "rb").read()[4:8] == b"ftyp"
+    size, *args = (tmp_path / "a.mp4.log").read_text().split()
+    w, h = map(int, args[args.index("-s") + 1].split("x"))
+    assert w % 2 == 0 and h % 2 == 0 and int(size) == 3 * w * h * 3 and "mpeg4" in args

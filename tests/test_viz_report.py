@@ -68,7 +68,7 @@ def test_page_and_rerender(tmp_path):
     answers, files = R.build(recs, status, tmp_path, quick=True, env={"device": "cpu"}, elapsed=1.0)
     page = (tmp_path / R.PAGE).read_text()
     assert "| fluids | missing | no module jaxpba.bench.fluids yet |" in page
-    assert f"![work-precision]({R.OVERVIEW})" in page and "fake_osc.png" in page and "| 1.0e-03 | rk4 | dt = 0.1 |" in page
+    assert f"![work-precision]({R.OVERVIEW})" in page and "fake_osc.png" in page and "## Summary" in page and "| 1.0e-03 | rk4 | dt = 0.1 |" in page
     for name in (R.OVERVIEW, "fake_osc.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert any(a.get("target_error") == pytest.approx(1e-3) for a in answers)

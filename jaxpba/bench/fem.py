@@ -76,19 +76,20 @@ def bench_step(sizes, steps):
             f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
             f"{rec['cg_per_newton']:.0f} CG/Newton, rss {rec['peak_rss_mb']:.0f} MB")
         out.append(rec)
-    # baseline: the generic ImplicitEuler of the core on the smallest size, same scene
-    n = sizes[0]
-    mesh, scene = _box_scene(n, np.float64)
-    s0 = scene.initial_state()
-    k = max(2, steps // 5)
-    for name, integ in (("fem_implicit_euler", None), ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
-        import jaxpba.fem as fem
-        integ = integ or fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)
-        f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
-        comp, best, _ = best_time(f, scene, s0, repeats=1)
-        out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,
-                    "steps": k, "ms_per_step": 1e3 * best / k})
-        log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
+    # baseline: the core's generic ImplicitEuler (force_jvp rebuilds the projected stiffness in
+    # every CG product) against FEMImplicitEuler, same scene, through jaxpba.simulate
+    import jaxpba.fem as fem
+    for n in sorted({sizes[0]} | ({12} if 12 in sizes else set())):
+        mesh, scene = _box_scene(n, np.float64)
+        s0 = scene.initial_state()
+        k = 3
+        for name, integ in (("fem_implicit_euler", fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)),
+                            ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
+            f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
+            comp, best, _ = best_time(f, scene, s0, repeats=1)
+            out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,
+                        "steps": k, "ms_per_step": 1e3 * best / k})
+            log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
     return out
 
 
@@ -109,10 +110,9 @@ def _beam_scene(n, dtype):
 
 def _tip_traj(scene, st, tip, T, dt, integ, frames=20):
     import jaxpba as jp
-    steps = int(round(T / dt))
+    save_every = max(1, int(round(T / (dt * frames))))
+    steps = save_every * frames          # frames at the same times for every dt
     dt = T / steps
-    save_every = max(1, steps // frames)
-    steps = save_every * (steps // save_every)
     f = jax.jit(lambda sc, s: jp.simulate(sc, s, dt, steps, integrator=integ, save_every=save_every,
                                           save=lambda q: jnp.mean(q.x[tip, 1])).frames)
     comp, best, y = best_time(f, scene, st, repeats=1)

@@ -282,13 +282,18 @@ def run_family(name: str, quick: bool, bench_out: Path) -> Dict[str, Any]:
 
 # ------------------------------------------------------------------ charts + page
 def _plot_problem(ax, recs, title):
+    from matplotlib.ticker import NullFormatter
     errs_ok = [r for r in recs if math.isfinite(r["error"])]
     for c, m in enumerate(dict.fromkeys(r["method"] for r in recs)):
         rs = sorted([r for r in errs_ok if r["method"] == m], key=lambda r: r["wall_s"])
         if not rs:
             continue
-        ax.loglog([r["wall_s"] for r in rs], [max(r["error"], 1e-17) for r in rs], "o-", ms=4, lw=1.3,
+        # one swept variable: a line through the sweep; several (grid and dt): points only
+        style = "o-" if all(r.get("single_variable", True) for r in rs) else "o"
+        ax.loglog([r["wall_s"] for r in rs], [max(r["error"], 1e-17) for r in rs], style, ms=4, lw=1.3,
                   color=f"C{c % 10}", label=m)
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
     # Pareto front: the fastest way to each error level
     pts = sorted(errs_ok, key=lambda r: r["wall_s"])
     front, best = [], float("inf")
@@ -307,6 +312,17 @@ def _plot_problem(ax, recs, title):
     ax.legend(fontsize=7)
 
 
+def _chart_name(fam: str, prob: str) -> str:
+    """Stable PNG name: ``<family>.png`` for a family's only problem named like it, else
+    ``<family>_<problem>.png`` (spaces and slashes as underscores)."""
+    stem = fam if prob == fam else f"{fam}_{prob}"
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem) + ".png"
+
+
+def _title(fam: str, prob: str) -> str:
+    return fam if prob == fam else f"{fam}: {prob}"
+
+
 def _charts(groups, out: Path) -> Dict[str, str]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -314,9 +330,9 @@ def _charts(groups, out: Path) -> Dict[str, str]:
     for (fam, prob), recs in groups.items():
         fig = Figure(figsize=(5.2, 4.0), dpi=90)
         FigureCanvasAgg(fig)
-        _plot_problem(fig.add_subplot(), recs, f"{fam}: {prob}")
+        _plot_problem(fig.add_subplot(), recs, _title(fam, prob))
         fig.tight_layout()
-        name = f"{fam}_{prob}.png".replace(" ", "_").replace("/", "_")
+        name = _chart_name(fam, prob)
         fig.savefig(out / name)
         files[(fam, prob)] = name
     if groups:
@@ -326,7 +342,7 @@ def _charts(groups, out: Path) -> Dict[str, str]:
         fig = Figure(figsize=(4.6 * nc, 3.8 * nr), dpi=80)
         FigureCanvasAgg(fig)
         for k, ((fam, prob), recs) in enumerate(groups.items()):
-            _plot_problem(fig.add_subplot(nr, nc, k + 1), recs, f"{fam}: {prob}")
+            _plot_problem(fig.add_subplot(nr, nc, k + 1), recs, _title(fam, prob))
         fig.suptitle("Work-precision: error against wall time (lower left is better)")
         fig.tight_layout()
         fig.savefig(out / OVERVIEW)
@@ -357,6 +373,25 @@ def _page(groups, analyses, status, charts, env, quick, elapsed) -> str:
          "fitted over its sweep; *order* is the fitted slope of log error against log step.", ""]
     if OVERVIEW in charts.values():
         L += [f"![work-precision]({OVERVIEW})", ""]
+    if analyses:
+        L += ["## Summary", "",
+              "| family: problem | fastest method per target (coarse to fine) | cheapest digit (per 10x less error) "
+              "| smallest error reached |", "|---|---|---|---|"]
+        for key, a in analyses.items():
+            wins = []
+            for r in a["rows"]:
+                if r["method"] and (not wins or wins[-1][0] != r["method"]):
+                    wins.append((r["method"], r["target_error"]))
+            win = ", ".join(f"{m} (from {_e(t)})" for m, t in wins) or "-"
+            cpd = [m for m in a["methods"] if m["cost_per_digit"] is not None]
+            cheap = min(cpd, key=lambda m: m["cost_per_digit"]) if cpd else None
+            cheap_s = f"{cheap['method']}: {cheap['cost_per_digit']:.2g}x time" if cheap else "-"
+            fin = [m for m in a["methods"] if m["best_error"] is not None]
+            best = min(fin, key=lambda m: m["best_error"]) if fin else None
+            best_s = f"{_e(best['best_error'])} ({best['method']}, {best['best_step']}, {_t(best['best_wall_s'])})" \
+                if best else "-"
+            L.append(f"| {_title(*key)} | {win} | {cheap_s} | {best_s} |")
+        L += ["", "A next-digit cost of 1x means the run that reaches the target already reaches the next digit.", ""]
     L += ["## Families", "", "| family | status | notes |", "|---|---|---|"]
     for fam, st in status.items():
         note = st.get("reason") or (f"{st.get('records', 0)} runs in {st.get('seconds', 0):.0f} s" if st["status"] == "ok" else "")
@@ -370,7 +405,8 @@ def _page(groups, analyses, status, charts, env, quick, elapsed) -> str:
         for key in probs:
             prob = key[1]
             a = analyses[key]
-            L += [f"### {prob}", ""]
+            if prob != fam:
+                L += [f"### {prob}", ""]
             if key in charts:
                 L += [f"![{fam} {prob}]({charts[key]})", ""]
             unit = _unit(groups[key][0]["error_key"])

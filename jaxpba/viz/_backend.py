@@ -148,12 +148,17 @@ def write_frames(images: Sequence[np.ndarray], path, *, fps: float = 20.0, ncols
                                "or install ffmpeg (e.g. apt-get install ffmpeg)")
         frames = [_even(im) for im in images]
         h, w = frames[0].shape[:2]
-        cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
-               "-r", str(fps), "-i", "-", "-an", "-vcodec", "libx264", "-pix_fmt", "yuv420p", str(path)]
-        proc = subprocess.run(cmd, input=b"".join(np.ascontiguousarray(f).tobytes() for f in frames),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        if proc.returncode != 0:
-            raise RuntimeError(f"ffmpeg failed: {proc.stderr.decode(errors='replace')[-500:]}")
+        raw = b"".join(np.ascontiguousarray(f).tobytes() for f in frames)
+        err = ""
+        for codec in (["-vcodec", "libx264", "-pix_fmt", "yuv420p"], ["-vcodec", "mpeg4", "-q:v", "3"]):
+            cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
+                   "-r", str(fps), "-i", "-", "-an", *codec, str(path)]
+            proc = subprocess.run(cmd, input=raw, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            if proc.returncode == 0:
+                break
+            err = proc.stderr.decode(errors="replace")[-500:]
+        else:
+            raise RuntimeError(f"ffmpeg failed: {err}")
     elif suf == ".png":
         Image.fromarray(tile(images, ncols)).save(path)
     else:
