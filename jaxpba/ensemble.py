@@ -147,7 +147,11 @@ class _BatchLastSystem:
         self.effects = []
         for e in scenes.effects:
             if isinstance(e, LatticeSprings):
-                fam = [tuple(_last(a) for a in (e.ks[k], e.kd[k], e.rest[k])) for k in range(len(e.offsets))]
+                fam = []
+                for k in range(len(e.offsets)):
+                    ks, kd, rest = (_last(jnp.asarray(a)) for a in (e.ks[k], e.kd[k], e.rest[k]))
+                    # scan-invariant: ks/r and kd/r once, so the step has no divisions
+                    fam.append((ks / rest, kd / rest, ks))
                 self.effects.append(("lattice", e, fam))
             elif isinstance(e, Gravity):
                 self.effects.append(("gravity", e, _last(e.g)[None]))     # (1, 3, B)
@@ -161,14 +165,14 @@ class _BatchLastSystem:
         B = x.shape[-1]
         X, V = x.reshape(nx, ny, 3, B), v.reshape(nx, ny, 3, B)
         out = None
-        for (ks, kd, rest), off in zip(fam, e.offsets):
+        for (ks_r, kd_r, ks), off in zip(fam, e.offsets):
             p, q = _slices(e.shape, off)
             d, dv = X[q] - X[p], V[q] - V[p]                                # (a, b, 3, B)
             s2 = jnp.sum(d * d, axis=2)                                      # (a, b, B)
             inv_l = jnp.where(s2 > 0, jax.lax.rsqrt(jnp.where(s2 > 0, s2, 1.0)), 0.0)
             l = s2 * inv_l                                                   # 0 where d = 0
             n = d * inv_l[:, :, None, :]
-            mag = ks * (l / rest - 1.0) + kd * jnp.sum(dv * n, axis=2) / rest
+            mag = ks_r * l - ks + kd_r * jnp.sum(dv * n, axis=2)
             f = mag[:, :, None, :] * n
             pp, pq = _pads(e.shape, off)
             term = jnp.pad(f, pp + ((0, 0),)) - jnp.pad(f, pq + ((0, 0),))

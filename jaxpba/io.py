@@ -342,7 +342,8 @@ def write_xdmf_series(path, points, cells, *, times=None, point_data=None, cell_
 
     ``data_format``: ``"HDF"`` (default when h5py is installed; writes ``<stem>.h5``),
     ``"XML"`` (inline, default otherwise) or ``"Binary"``. Other arguments as
-    :func:`write_vtk_series`. Each frame stores its point positions as the point field
+    :func:`write_vtk_series`, but one cell type only (mixed cells: use the VTK series).
+    Each frame stores its point positions as the point field
     ``position`` too (XDMF series share one geometry), which ParaView can warp by.
     """
     meshio = _meshio()
@@ -362,6 +363,9 @@ def write_xdmf_series(path, points, cells, *, times=None, point_data=None, cell_
     F = P.shape[0]
     ts = np.arange(F, dtype=np.float64) if times is None else np.asarray(times, np.float64)
     cl = _cells(cells)
+    if len(cl) > 1:  # meshio's XDMF series writer mishandles mixed topologies
+        raise ValueError(f"cells: XDMF series take one cell type, got {[t for t, _ in cl]}; "
+                         "write a VTK series (.pvd) instead")
     import os
     cwd = os.getcwd()
     if data_format != "XML":  # meshio writes its .h5/.bin files relative to the working directory
@@ -456,7 +460,8 @@ def scene_geometry(scene, traj, *, fields: bool = True) -> Dict[str, Any]:
 
     Particles: points, springs as lines (vertex cells without springs), velocity per
     point. FEM: the elements (tetra/triangle), strain-energy density per element [J/m^3].
-    Rigid: each body's hull mesh in world coordinates, ``body`` index per triangle. 2D
+    Rigid: each body's hull mesh in world coordinates, ``body`` index per triangle (mixed
+    scenes add their particles as points and their springs as lines, ``body`` -1). 2D
     fluids: the grid as quads, vorticity, speed and scalars per cell.
     """
     from .viz import geometry as G
@@ -483,6 +488,20 @@ def scene_geometry(scene, traj, *, fields: bool = True) -> Dict[str, Any]:
                                            G.rigid_shapes(scene))
         return {"points": V, "cells": {"triangle": Fc}, "point_data": {},
                 "cell_data": {"body": body.astype(np.int32)}, "times": times, "surface": Fc}
+    if kind == "mixed":
+        V, Fc, body = G.rigid_world_meshes(np.asarray(traj.frames.rigid.x), np.asarray(traj.frames.rigid.q),
+                                           G.rigid_shapes(scene.rigid))
+        xp = np.asarray(traj.frames.particles.x)
+        off = V.shape[1]
+        e = spring_edges(scene.particles)
+        cells = {"triangle": Fc}
+        if e is not None and len(e):
+            cells["line"] = e + off
+        cells["vertex"] = off + np.arange(xp.shape[1])[:, None]
+        nonbody = sum(len(c) for t, c in cells.items() if t != "triangle")
+        cd = {"body": np.concatenate([body, -np.ones(nonbody, int)]).astype(np.int32)}
+        return {"points": np.concatenate([V, xp], 1), "cells": cells, "point_data": {}, "cell_data": cd,
+                "times": times, "surface": Fc}
     if kind == "fluid":
         if len(scene.grid.shape) != 2:
             raise ValueError("export: fluid mesh export supports 2D grids (use save_npz for 3D fields)")

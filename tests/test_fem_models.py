@@ -193,3 +193,24 @@ def test_masses(tet, tri):
         np.testing.assert_allclose(np.asarray(M.sum(axis=1)).ravel(), m, rtol=1e-12)
         v = jnp.asarray(np.random.default_rng(0).normal(size=(mesh.num_vertices, 3)))
         np.testing.assert_allclose(fem.consistent_mass_matvec(mesh, 10.0, v), M @ np.asarray(v), rtol=1e-12)
+
+
+def test_jit_vmap_per_element_parameters(tet):
+    x = _perturbed(tet, 0.1)
+    E = jnp.asarray([1e3, 2e3, 3e3])
+
+    def energy(E_, y):
+        mat = fem.Material.create("stable_neo_hookean", youngs=E_, poisson=0.3, density=10.0)
+        return fem.elastic_energy(tet, mat, y)
+
+    batched = jax.jit(jax.vmap(energy, in_axes=(0, None)))(E, x)
+    np.testing.assert_allclose(batched / batched[0], E / E[0], rtol=1e-12)   # psi is linear in E at fixed nu
+    xs = jnp.stack([x, tet.rest, 2 * x])
+    per_pos = jax.jit(jax.vmap(energy, in_axes=(None, 0)))(1e3, xs)
+    assert abs(float(per_pos[1])) < 1e-12 and float(per_pos[2]) > float(per_pos[0]) > 0
+    # per-element Young's modulus: element energies scale element by element
+    Ee = jnp.linspace(1.0, 2.0, tet.num_elements) * 1e3
+    m1 = fem.Material.create("stable_neo_hookean", youngs=Ee, poisson=0.3, density=10.0)
+    m0 = fem.Material.create("stable_neo_hookean", youngs=1e3, poisson=0.3, density=10.0)
+    np.testing.assert_allclose(fem.element_energies(tet, m1, x), fem.element_energies(tet, m0, x) * Ee / 1e3,
+                               rtol=1e-12)

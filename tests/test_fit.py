@@ -139,14 +139,15 @@ def long_chain():
 
 
 @pytest.mark.parametrize("window", [None, 2000])
-def test_gradient_through_10k_step_rollout_is_finite(long_chain, window):
+def test_fit_through_10k_step_rollout_has_finite_gradients(long_chain, window):
     guess, target = long_chain
     prob = F.Problem.create(guess, guess.initial_state(),
                             {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())},
                             loss=F.positions(target), dt=1e-3, steps=10_000, save_every=100,
                             checkpoint=True, window=window)
-    val, g = jax.jit(jax.value_and_grad(prob.objective))(prob.init_raw())
-    assert np.isfinite(float(val)) and np.isfinite(float(g["ks"])) and float(g["ks"]) != 0.0
+    res = F.fit(prob, optax.adam(0.1), 3)          # a 10^4-step fit: 3 updates
+    assert np.all(np.isfinite(res.history.grad_norm)) and np.all(res.history.grad_norm > 0)
+    assert res.iteration == 3 and np.isfinite(res.loss) and np.all(np.isfinite(res.history.params["ks"]))
 
 
 def test_truncated_window_rollout_matches_forward():

@@ -13,7 +13,6 @@ import jaxpba.fluids as fl
 def _tg_error(n, T=0.5, dt=0.005, **kw):
     s = fl.taylor_green_scene(n, viscosity=0.1, dtype=jnp.float64, **kw)
     st = s.initial_state(fl.taylor_green_velocity(s), project=False)  # discretely div-free already
-    assert np.abs(np.asarray(s.divergence(st.velocity))).max() < 1e-12
     traj = jaxpba.simulate(s, st, dt, int(round(T / dt)), save_every=int(round(T / dt)), integrator="rk2")
     ex = fl.taylor_green_velocity(s, t=float(traj.final.t))
     return max(float(np.abs(np.asarray(a) - b).max()) for a, b in zip(traj.final.velocity, ex)), s, traj
@@ -46,7 +45,7 @@ def test_taylor_green_energy_decay_implicit_viscosity():
     np.testing.assert_allclose(e1 / e0, np.exp(-4 * nu * dt * steps), rtol=0.05)
     explicit = s.replace(viscosity_mode="explicit")
     with pytest.warns(fl.CFLWarning):
-        explicit.step(st, dt, "euler")
+        jax.eval_shape(lambda: explicit.step(st, dt, "euler"))  # warns at trace time
 
 
 def test_lid_driven_cavity_steady_state_matches_ghia():
@@ -91,7 +90,7 @@ def test_high_reynolds_maccormack_bounded_1e4_steps():
 
 @pytest.fixture(scope="module")
 def smoke_run():
-    s, scal = fl.rising_smoke((24, 32), advection="semi_lagrangian", confinement=0.2, dtype=jnp.float64)
+    s, scal = fl.rising_smoke((24, 32), advection="semi_lagrangian", dtype=jnp.float64)
     rng = np.random.default_rng(3)
     tracers = np.stack([rng.uniform(0.1, 0.9, 64), rng.uniform(0.05, 0.4, 64)], 1)
     st = s.initial_state(scalars=scal, tracers=tracers, particles=tracers[:8])

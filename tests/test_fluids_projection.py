@@ -122,7 +122,8 @@ def test_3d_box_lid():
 
 def test_compat_center_and_jax_cfd_equivalence():
     """compat.center replaces the broken Grid.center; advection='jax_cfd' reproduces
-    raw jax-cfd semi_implicit_navier_stokes on a periodic grid."""
+    raw jax-cfd semi_implicit_navier_stokes on a periodic grid, and so does jaxpba's
+    own van Leer implementation."""
     s = fl.taylor_green_scene(16, viscosity=0.05, advection="jax_cfd", dtype=jnp.float64)
     c = compat.center(s.grid, {"a": jnp.zeros(s.shape)})
     assert c["a"].offset == (0.5, 0.5)
@@ -135,5 +136,10 @@ def test_compat_center_and_jax_cfd_equivalence():
     traj = jaxpba.simulate(s, s.initial_state(v0, project=False), dt, 10, save_every=10)
     for a, b in zip(traj.final.velocity, v):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-10)
+    # jaxpba's own flux-limited van Leer reproduces jax-cfd's scheme
+    own = jaxpba.simulate(s.replace(advection="van_leer"), s.initial_state(v0, project=False), dt, 10,
+                          save_every=10)
+    for a, b in zip(own.final.velocity, v):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
     gv = s.grid_variables(traj.final.velocity)
     assert gv[0].offset == (1.0, 0.5) and gv[1].offset == (0.5, 1.0)

@@ -174,3 +174,21 @@ def test_export_scenes(particles, tmp_path):
     r = jio.read_vtk_series(jio.export(fs, ftr, tmp_path / "fluid.pvd"))
     assert r["cells"][0][0] == "quad" and r["cells"][0][1].shape == (20, 4)
     np.testing.assert_allclose(r["cell_data"]["density"][1], np.arange(20.0))
+
+
+@needs_meshio
+def test_export_mixed_scene(tmp_path):
+    rb = pytest.importorskip("jaxpba.rigid")
+    if not hasattr(rb, "MixedScene"):
+        pytest.skip("no jaxpba.rigid.MixedScene")
+    rs = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0)])
+    s0 = rs.init_state(x=[[0.0, 1.0, 0.0]])
+    ps = jp.chain(3, gravity=None)
+    scene = rb.MixedScene.create(ps, rs)
+    frames = rb.MixedState(particles=stack([ps.initial_state()] * 2), rigid=stack([s0, s0]), t=jnp.asarray([0.0, 0.1]))
+    r = jio.read_vtk_series(jio.export(scene, traj_of(frames, [0.0, 0.1]), tmp_path / "mixed.pvd"))
+    assert [t for t, _ in r["cells"]] == ["triangle", "line", "vertex"] and r["points"].shape == (2, 8 + 3, 3)
+    np.testing.assert_allclose(r["points"][0, 8:], np.asarray(ps.positions))
+    assert r["cell_data"]["body"].shape == (2, 12 + 2 + 3)
+    with pytest.raises(ValueError, match="XDMF series take one cell type"):
+        jio.export(scene, traj_of(frames, [0.0, 0.1]), tmp_path / "mixed.xdmf")

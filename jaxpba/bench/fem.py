@@ -26,6 +26,15 @@ import numpy as np
 from .common import best_time, log, out_dir, peak_rss_mb, report
 
 
+def _compile_then_time(fn, *args):
+    """(compile_s, run_s, out): ahead-of-time compile, then one timed run (for the slow cases)."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return t1 - t0, time.perf_counter() - t1, out
+
+
 def _box_scene(n, dtype):
     import jaxpba as jp
     import jaxpba.fem as fem
@@ -64,13 +73,16 @@ def bench_step(sizes, steps):
         mesh, scene = _box_scene(n, np.float64)
         s0 = scene.initial_state()
         run = _runner(scene, steps, dt)
-        t0 = time.perf_counter()
-        comp, best, (x, v, nw, ncg, res) = best_time(run, scene, s0.x, s0.v, repeats=2)
+        if mesh.num_elements < 20000:
+            comp, best, (x, v, nw, ncg, res) = best_time(run, scene, s0.x, s0.v, repeats=1)
+            comp -= best
+        else:
+            comp, best, (x, v, nw, ncg, res) = _compile_then_time(run, scene, s0.x, s0.v)
         nw, ncg, res = np.asarray(nw), np.asarray(ncg), np.asarray(res)
         rec = {"case": "falling_box", "n": n, "tets": mesh.num_elements, "vertices": mesh.num_vertices,
                "steps": steps, "ms_per_step": 1e3 * best / steps, "ms_per_newton": 1e3 * best / max(nw.sum(), 1),
                "newton_per_step": float(nw.mean()), "cg_per_newton": float(ncg.sum() / max(nw.sum(), 1)),
-               "max_rel_residual": float(res.max()), "compile_s": comp - best, "peak_rss_mb": peak_rss_mb(),
+               "max_rel_residual": float(res.max()), "compile_s": comp, "peak_rss_mb": peak_rss_mb(),
                "min_y": float(np.asarray(x)[:, 1].min())}
         log(f"fem: box n={n} ({mesh.num_elements} tets): {rec['ms_per_step']:.1f} ms/step, "
             f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
@@ -82,11 +94,11 @@ def bench_step(sizes, steps):
     for n in sorted({sizes[0]} | ({12} if 12 in sizes else set())):
         mesh, scene = _box_scene(n, np.float64)
         s0 = scene.initial_state()
-        k = 3
+        k = 3 if n == sizes[0] else 1
         for name, integ in (("fem_implicit_euler", fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)),
                             ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
             f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
-            comp, best, _ = best_time(f, scene, s0, repeats=1)
+            comp, best, _ = _compile_then_time(f, scene, s0)
             out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,
                         "steps": k, "ms_per_step": 1e3 * best / k})
             log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
@@ -214,7 +226,7 @@ def _write(results):
 def main(argv):
     ap = argparse.ArgumentParser(prog="python -m jaxpba.bench fem")
     ap.add_argument("--sizes", default="6,9,12,16,20", help="box cells per side (6 n^3 tets each)")
-    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--quick", action="store_true", help="smaller work-precision sweeps")
     ap.add_argument("--skip-wp", action="store_true", help="skip the work-precision sweep")
     a = ap.parse_args(argv)

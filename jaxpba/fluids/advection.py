@@ -40,10 +40,11 @@ def _window(xp, shape, j, sj, shifts):
 
 
 def _vl_slope(a, b):
-    """van Leer limited slope 2ab/(|a|+|b|) where ab > 0, else 0 (NaN-free gradient)."""
+    """van Leer limited slope (harmonic mean) 2ab/(a+b) where ab > 0, else 0
+    (= phi(r) b with phi(r) = (r+|r|)/(1+|r|), r = a/b; NaN-free gradient)."""
     ab = a * b
     pos = ab > 0
-    return jnp.where(pos, 2 * ab / jnp.where(pos, jnp.abs(a) + jnp.abs(b), 1), 0)
+    return jnp.where(pos, 2 * ab / jnp.where(pos, a + b, 1), 0)
 
 
 def flux_tendency(bd: Boundary, cp, offset, vel_padded, shape, dt, scheme: str):

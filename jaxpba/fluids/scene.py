@@ -435,7 +435,7 @@ class FluidScene:
 
     def _stage(self, vel, scalars, dt):
         bd = self.boundary
-        vel_p = tuple(pad_velocity(bd, u, k) for k, u in enumerate(vel))
+        vel_p = jax.lax.optimization_barrier(tuple(pad_velocity(bd, u, k) for k, u in enumerate(vel)))
         sc = {n: self._advect_scalar(c, vel_p, dt) for n, c in scalars.items()}
         if self.sources is not None:
             sc = {n: (c + dt * self.sources[n] if n in self.sources else c) for n, c in sc.items()}
@@ -456,16 +456,19 @@ class FluidScene:
         else:
             new = enforce(bd, new)
             new = implicit_viscosity(bd, new, nu, dt, tol=self.solver_tol, maxiter=self.solver_maxiter)
+        # materialise u* once: otherwise XLA CPU may re-fuse the whole advection into
+        # each consumer inside the projection (measured 3x slower in 3D)
+        new = jax.lax.optimization_barrier(new)
         new, _ = project(bd, new, tol=self.solver_tol, maxiter=self.solver_maxiter)
         return new, sc
 
     def _warn_dt(self, dt):
         if self.viscosity_mode != "explicit":
             return
-        try:
-            dtv, nu = float(dt), float(self.viscosity / self.density)
-        except Exception:  # traced: checked by check_cfl on the host instead
-            return
+        if any(V.is_tracer(x) for x in (dt, self.viscosity, self.density)):
+            return  # traced values: use check_cfl on the host instead
+        dtv = float(np.asarray(dt))
+        nu = float(np.asarray(self.viscosity)) / float(np.asarray(self.density))
         lim = diffusive_dt_limit(self.boundary.step, nu)
         if dtv > lim:
             warnings.warn(f"dt={dtv:.3g} s exceeds the explicit-viscosity stability limit {lim:.3g} s; "
