@@ -134,6 +134,11 @@ def test_tracers_uniform_flow_exact_and_particle_terminal_velocity():
     np.testing.assert_allclose(np.asarray(traj.final.tracers), want, atol=1e-10)
     np.testing.assert_allclose(np.asarray(traj.final.particles.v),
                                np.broadcast_to(np.array(U) + np.array([0.0, -2.0]) * 0.05, (3, 2)), atol=1e-10)
+    # the core's passive particles in the same (frozen) fluid field
+    core = jaxpba.PassiveScene.create(np.c_[x0, np.zeros(3)], fl.core_velocity_field(s), params=st.velocity,
+                                      dtype=np.float64)
+    ct = jaxpba.simulate(core, core.initial_state(), 0.05, 4, save_every=4)
+    np.testing.assert_allclose(np.asarray(ct.final.x)[:, :2], x0 + 0.2 * np.array(U), atol=1e-10)
 
 
 def test_vorticity_confinement_strengthens_vortices():

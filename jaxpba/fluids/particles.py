@@ -7,6 +7,9 @@
   solution for frozen ``u(x)``, so any ``dt/tau`` is stable. The fluid does not feel
   them (one-way coupling). Positions wrap on periodic axes; at walls they are kept
   inside and lose the normal velocity. (Obstacles are not seen by particles.)
+* :func:`core_velocity_field` hands a (frozen or saved) fluid velocity to the core
+  particle machinery: ``jaxpba.PassiveScene`` (tracers) and
+  ``jaxpba.VelocityField`` (drag on massive particles of a ``jaxpba.Scene``).
 """
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from .. import struct
 from .boundaries import Boundary
 from .interpolation import interpolate_velocity
 
-__all__ = ["MassiveParticles", "keep_inside", "advect_tracers", "step_massive"]
+__all__ = ["MassiveParticles", "keep_inside", "advect_tracers", "step_massive", "core_velocity_field"]
 
 
 @struct.dataclass
@@ -61,3 +64,20 @@ def step_massive(bd: Boundary, velocity, p: MassiveParticles, dt, tau, gravity, 
     x1 = p.x + 0.5 * dt * (p.v + v1)
     x1, v1 = keep_inside(bd, x1, domain, v1)
     return MassiveParticles(x=x1, v=v1)
+
+
+def core_velocity_field(scene):
+    """``fn(x (N, 3), t, velocity) -> (N, 3)`` m/s for the core particle code.
+
+    ``velocity`` (the ``params`` of ``jaxpba.PassiveScene`` / ``jaxpba.VelocityField``)
+    is a fluid velocity tuple, e.g. ``state.velocity``; 2D scenes use x, y and return
+    a zero z component. Walls/lids are respected as in the fluid's own tracers."""
+    bd, dom, nd = scene.boundary, scene.domain, scene.ndim
+
+    def fn(x, t, velocity):
+        xi = keep_inside(bd, x[:, :nd], dom)
+        u = interpolate_velocity(bd, velocity, xi, dom)
+        if nd == 2:
+            u = jnp.concatenate([u, jnp.zeros_like(u[:, :1])], axis=1)
+        return u
+    return fn
