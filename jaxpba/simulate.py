@@ -103,8 +103,12 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
       integrator: which method (static); ``None`` uses ``scene.default_integrator``.
       save_every: save a frame every this many steps (static, >= 1).
       save: function state -> pytree saved per frame (default: the whole state).
-      checkpoint: rematerialise each frame's inner steps in reverse mode
-        (``jax.checkpoint``); memory then grows with frames, not steps.
+      checkpoint: reverse-mode memory/time trade (static). ``False``: store every
+        step's intermediates. ``"step"``: rematerialise each step from its input state
+        (stores one state per step; on stencil-heavy steps this is also faster, as
+        fewer intermediates travel through memory). ``True`` (or ``"frame"``): also
+        rematerialise each saved frame's inner steps, so memory grows with
+        ``steps / save_every + save_every`` states (pick ``save_every`` ~ sqrt(steps)).
       check: track the first step with a non-finite state; raises
         :class:`NonFiniteError` when called outside ``jit``, else sets
         ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`).
@@ -142,7 +146,11 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         carry = run(carry, save_every)
         return carry, (carry[0].t, save(carry[0]))
 
+    if checkpoint not in (False, True, "step", "frame"):
+        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
     if checkpoint:
+        one = jax.checkpoint(one, prevent_cse=False)
+    if checkpoint in (True, "frame"):
         frame = jax.checkpoint(frame, prevent_cse=False)
 
     n_frames, rest = divmod(steps, save_every)

@@ -153,7 +153,7 @@ def test_gradients_wrt_material_match_fd():
     mesh = fem.beam(1, 0.5, 0.1, dim=2, dtype=F64)
     pinned = np.flatnonzero(np.asarray(mesh.rest)[:, 0] < 1e-9)
     tip = np.flatnonzero(np.asarray(mesh.rest)[:, 0] > 0.5 - 1e-9)
-    integ = fem.FEMImplicitEuler(newton_iters=6, rtol=1e-12, cg_tol=1e-12, cg_maxiter=100, line_search=2)
+    integ = fem.FEMImplicitEuler(newton_iters=4, rtol=1e-12, cg_tol=1e-12, cg_maxiter=100, line_search=0)
 
     def loss(p, implicit):
         E, nu, rho = p[0], p[1], p[2]

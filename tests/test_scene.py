@@ -148,8 +148,10 @@ def test_checkpointed_gradient_equals_plain():
         return jp.simulate(s, s.initial_state(), 1e-3, 60, save_every=10, checkpoint=checkpoint).final.x[:, 1].sum()
 
     g1 = jax.grad(loss)(50.0, False)
-    g2 = jax.grad(loss)(50.0, True)
-    np.testing.assert_allclose(float(g1), float(g2), rtol=1e-12)
+    for mode in (True, "step"):
+        np.testing.assert_allclose(float(jax.grad(loss)(50.0, mode)), float(g1), rtol=1e-12)
+    with pytest.raises(ValueError, match="checkpoint: expected"):
+        loss(50.0, "everything")
 
 
 def test_attributes_carried_and_aging():

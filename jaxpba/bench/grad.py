@@ -4,7 +4,8 @@ Forward against forward+backward on the benchmark cloth (n x n, lattice springs,
 ks = 50, kd = 0.5, dt = 1e-4, symplectic Euler, float32): loss = sum of final heights,
 gradient with respect to every spring's ks (as ``shared/peers/bench_jax_grad.py``).
 Each step count runs without checkpointing (one ``lax.scan``: reverse mode stores every
-step) and with ``checkpoint=True`` at ``save_every`` near sqrt(steps) (each segment is
+step), with ``checkpoint="step"`` (each step recomputed from its stored input state) and
+with ``checkpoint=True`` at ``save_every`` near sqrt(steps) (each segment is
 recomputed in the backward pass, so memory grows like sqrt(steps)).
 
 A plain-JAX gather/scatter baseline (the peers' hand-written step, per-spring ks)
@@ -83,8 +84,8 @@ def main(argv):
     state = scene.initial_state()
     results = []
     for steps in a.steps:
-        for ckpt in (False, True):
-            every = _segment(steps) if ckpt else steps
+        for ckpt in (False, "step", True):
+            every = _segment(steps) if ckpt is True else steps
 
             def loss(ks, sc, st, steps=steps, every=every, ckpt=ckpt):
                 sc = sc.replace(effects=(sc.effects[0].replace(ks=ks),) + sc.effects[1:])
@@ -120,10 +121,10 @@ def main(argv):
     log(f"  fwd {1e3 * t_f:.1f} ms, fwd+bwd {1e3 * t_b:.1f} ms (x{t_b / t_f:.2f}), peak {m_b:.1f} MB")
     summary = {}
     by = {(r["steps"], r["checkpoint"]): r for r in results if r["case"] == "jaxpba_lattice"}
-    for ck in (False, True):
+    for ck in (False, "step", True):
         lo, hi = by.get((min(a.steps), ck)), by.get((max(a.steps), ck))
         if lo and hi and lo is not hi:
-            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{'checkpoint' if ck else 'plain'}"] = \
+            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint'}[ck]}"] = \
                 hi["fwd_bwd_peak_mb"] / lo["fwd_bwd_peak_mb"]
     return report("grad", results, summary=summary,
                   goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
