@@ -119,7 +119,8 @@ def test_plastic_bar_keeps_bend():
     def bend(plastic):
         loaded = _scene(mesh, "stable_neo_hookean", E=1e5, rho=100.0, alpha=5.0, gravity=(0, -2.0, 0),
                         pinned=pinned)
-        free = _scene(mesh, "stable_neo_hookean", E=1e5, rho=100.0, alpha=5.0, pinned=pinned)
+        free = _scene(mesh, "stable_neo_hookean", E=1e5, rho=100.0, alpha=5.0, gravity=(0, 0.0, 0),
+                      pinned=pinned)   # same structure as `loaded` (gravity off): one compile
         pl = fem.Plasticity.create(yield_strain=0.01 if plastic else 1e3, hardening=0.5)
         a, b = fem.PlasticScene.create(loaded, pl), fem.PlasticScene.create(free, pl)
         s = run(a, a.initial_state(), 0.02, 60)
@@ -139,7 +140,8 @@ def test_plastic_bar_keeps_bend():
 def test_scene_integrators_drop_on_ground():
     mesh = fem.rectangle(3, 2, size=(0.3, 0.2), origin=(0.0, 0.05), dtype=F64)
     scene = _scene(mesh, "stable_neo_hookean", E=1e4, rho=100.0, alpha=1.0, gravity=(0, -9.8, 0), ground=True)
-    for integ, dt, n in ((IMPLICIT, 0.01, 40), (jp.ImplicitEuler(), 0.01, 40), ("symplectic_euler", 1e-3, 400)):
+    # the core's integrators run FEM effects (FEMImplicitEuler is exercised by the other tests)
+    for integ, dt, n in ((jp.ImplicitEuler(), 0.01, 40), ("symplectic_euler", 1e-3, 400)):
         s = run(scene, scene.initial_state(), dt, n, integ)
         x = np.asarray(s.x)
         assert np.isfinite(x).all(), integ
@@ -148,33 +150,33 @@ def test_scene_integrators_drop_on_ground():
 
 
 def test_gradients_wrt_material_match_fd():
-    """d(tip height after a short swing)/d(E, nu, rho): reverse mode vs central differences,
-    through an implicit run (one backward Euler step) and an explicit one (symplectic Euler)."""
+    """d(tip height)/d(E, nu, rho): reverse mode vs central differences, through a
+    trajectory (symplectic Euler, 60 steps) and through the quasi-static Newton solve."""
     mesh = fem.beam(1, 0.5, 0.1, dim=2, dtype=F64)
-    pinned = np.flatnonzero(np.asarray(mesh.rest)[:, 0] < 1e-9)
-    tip = np.flatnonzero(np.asarray(mesh.rest)[:, 0] > 0.5 - 1e-9)
-    integ = fem.FEMImplicitEuler(newton_iters=4, rtol=1e-12, cg_tol=1e-12, cg_maxiter=100, line_search=0)
+    X = np.asarray(mesh.rest)
+    pinned = np.flatnonzero(X[:, 0] < 1e-9)
+    tip = np.flatnonzero(X[:, 0] > 0.5 - 1e-9)
 
-    def loss(p, implicit):
+    def loss(p, static):
         E, nu, rho = p[0], p[1], p[2]
         el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=E, poisson=nu, density=rho)
         m = fem.lumped_mass(mesh, rho)
+        if static:
+            f = jnp.zeros_like(mesh.rest).at[:, 1].set(-9.8 * m)
+            x, _ = fem.equilibrium(el, mesh.rest, free=(X[:, 0] > 1e-9), f_ext=f, newton_iters=5, rtol=1e-12)
+            return jnp.mean(x[tip, 1])
         sc = jp.Scene.create(mesh.embed(), mass=m, pinned=pinned, effects=[el, jp.Gravity.create(dtype=np.float64)],
                              dtype=np.float64)
-        if implicit:
-            s = jp.simulate(sc, sc.initial_state(), 0.05, 1, integrator=integ).final
-        else:
-            s = jp.simulate(sc, sc.initial_state(), 1e-3, 60, integrator="symplectic_euler", save_every=60).final
+        s = jp.simulate(sc, sc.initial_state(), 1e-3, 60, integrator="symplectic_euler", save_every=60).final
         return jnp.mean(s.x[tip, 1])
 
     p = jnp.asarray([2e3, 0.3, 50.0])
-    for implicit in (True, False):
-        vg = jax.jit(jax.value_and_grad(lambda q: loss(q, implicit)))
-        g = vg(p)[1]
+    h = jnp.asarray([1.0, 1e-4, 0.01])
+    pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
+    for static in (False, True):
+        g = jax.jit(jax.grad(lambda q: loss(q, static)))(p)
         assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
-        h = jnp.asarray([1.0, 1e-4, 0.01])
-        pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
-        vals = jax.jit(jax.vmap(lambda q: loss(q, implicit)))(pts)
+        vals = jax.jit(jax.vmap(lambda q: loss(q, static)))(pts)
         fd = (vals[:3] - vals[3:]) / (2 * h)
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-14)
 

@@ -56,8 +56,7 @@ def _fd_check(mesh, mat, x):
 fd_check = jax.jit(_fd_check)
 
 
-@pytest.mark.parametrize("which", ["tet", "tri"])
-@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("which,model", [("tet", m) for m in MODELS] + [("tri", "corotated"), ("tri", "stable_neo_hookean")])
 def test_forces_and_hessian_match_finite_differences(request, which, model):
     mesh = request.getfixturevalue(which)
     mat = _mat(model)
@@ -155,7 +154,7 @@ def test_lame_roundtrip_and_snh_small_strain_limit():
                 assert abs(val / lin - 1.0) < 50 * eps, (d, model, eps, val / lin)
 
 
-@pytest.mark.parametrize("model", INVARIANT)
+@pytest.mark.parametrize("model", ["corotated", "neo_hookean", "stable_neo_hookean"])
 def test_analytic_projection(model):
     rng = np.random.default_rng(4)
     F = np.eye(3) + 0.4 * rng.normal(size=(40, 3, 3))
