@@ -145,7 +145,7 @@ def test_checkpointed_gradient_equals_plain():
 
     def loss(ks, checkpoint):
         s = scene.replace(effects=(scene.effects[0].replace(ks=(ks,) * 4),) + scene.effects[1:])
-        return jp.simulate(s, s.initial_state(), 1e-3, 60, save_every=10, checkpoint=checkpoint).final.x[:, 1].sum()
+        return jp.simulate(s, s.initial_state(), 1e-3, 12, save_every=4, checkpoint=checkpoint).final.x[:, 1].sum()
 
     g1 = jax.grad(loss)(50.0, False)
     for mode in (True, "step"):

@@ -96,9 +96,12 @@ def test_lattice_springs_equal_graph_springs(dtype):
     x = lat.positions + jnp.asarray(0.003 * rng.normal(size=lat.positions.shape), dtype)
     v = jnp.asarray(rng.normal(size=x.shape), dtype)
     tol = 1e-4 if dtype == jnp.float32 else 1e-12
-    for a, b in [(lat.force(x, v, 0.0), gra.force(x, v, 0.0)),
-                 (lat.force_jvp(x, v, 0.0, v, x), gra.force_jvp(x, v, 0.0, v, x)),
-                 (lat.force_jacobian_diagonal(x, v, 0.0, 0.01), gra.force_jacobian_diagonal(x, v, 0.0, 0.01))]:
+
+    @jax.jit
+    def all_terms(s, x, v):
+        return s.force(x, v, 0.0), s.force_jvp(x, v, 0.0, v, x), s.force_jacobian_diagonal(x, v, 0.0, 0.01)
+
+    for a, b in zip(all_terms(lat, x, v), all_terms(gra, x, v)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol * float(jnp.max(jnp.abs(b))))
     np.testing.assert_allclose(float(lat.energies(x)["springs"]), float(gra.energies(x)["springs"]), rtol=tol)
 
