@@ -7,7 +7,7 @@ Quick start::
     scene = rb.make_scene([rb.box((0.2, 0.4, 0.6), density=500.0)],
                           effects=[rb.Gravity()],
                           contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.5))
-    state = scene.init_state(x=[[0.0, 1.0, 0.0]], omega=[[1.0, 2.0, 0.0]])
+    state = scene.initial_state(x=[[0.0, 1.0, 0.0]], omega=[[1.0, 2.0, 0.0]])
     traj = jaxpba.simulate(scene, state, dt=1e-3, steps=2000)
 
 Integrators (static names): ``"stable"`` (default; implicit-midpoint gyroscopic step,

@@ -150,6 +150,11 @@ class MixedScene:
         return cls(particles=particles, rigid=rigid, couplings=couplings, default_integrator=tuple(integrator))
 
     def init_state(self, particles: ParticleState, rigid: RigidState) -> MixedState:
+        """Alias of :meth:`initial_state`."""
+        return self.initial_state(particles, rigid)
+
+    def initial_state(self, particles: ParticleState, rigid: RigidState) -> MixedState:
+        """The mixed state from a particle state and a rigid state (rigid's time wins)."""
         t = jnp.asarray(rigid.t)
         return MixedState(particles=particles.replace(t=jnp.asarray(t, particles.t.dtype)), rigid=rigid, t=t)
 

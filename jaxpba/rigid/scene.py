@@ -149,11 +149,15 @@ class RigidScene:
             f, tau = f + df, tau + dtau
         return f, tau
 
+    def init_state(self, *args, **kwargs) -> RigidState:
+        """Alias of :meth:`initial_state` (the name every jaxpba scene uses)."""
+        return self.initial_state(*args, **kwargs)
+
     def step(self, state: RigidState, dt, integrator=None) -> RigidState:
         """One step of ``integrator`` (static name; default ``self.default_integrator``)."""
         return _int.step(self, state, dt, self.default_integrator if integrator is None else integrator)
 
-    def init_state(self, x, q=None, *, v=None, omega=None, P=None, L=None, t=0.0) -> RigidState:
+    def initial_state(self, x, q=None, *, v=None, omega=None, P=None, L=None, t=0.0) -> RigidState:
         """Initial state from positions x (B, 3) m, orientations q (B, 4) (normalised;
         default identity), and either velocities v (B, 3) m/s / world omega (B, 3) rad/s or
         momenta P / L. Missing velocities are zero."""
