@@ -4,15 +4,19 @@ Solves for the end-of-step velocity ``v1`` (and ``x1 = x0 + dt v1``)::
 
     r(v1) = M (v1 - v0) - dt f(x0 + dt v1, v1, t + dt) = 0
 
-Newton's matrix is ``A = M - dt^2 df/dx - dt df/dv``, never formed: CG applies it
-through the system's ``force_jvp`` (per-effect, definiteness-projected where an effect
-provides that, so A is symmetric positive definite), with a Jacobi preconditioner from
-``force_jacobian_diagonal``. Damping is thus implicit too. Pinned particles
-(``free == 0``) keep their velocity. A backtracking line search on ``|r|^2`` guards the
-Newton step. Loops have fixed maximal lengths (converged iterations are skipped with
-``lax.cond``), so the step is differentiable in forward and reverse mode; CG goes
-through ``lax.custom_linear_solve`` (implicit differentiation of the linear solve).
-Order 1, unconditionally stable for the spring and elastic energies used here.
+Newton's matrix is ``A = M - dt^2 df/dx - dt df/dv``, never formed. Each Newton
+iteration linearises every effect once: effects with ``linearize(x, v, t)`` (FEM's
+elastic energy and Rayleigh damping: per-element projected Hessians built once) return
+an object with ``jvp(x, dx, dv)`` and ``diagonal(x, dt)``; the others are applied through
+their ``force_jvp`` (definiteness-projected where the effect provides that, so A is
+symmetric positive definite) and ``force_jacobian_diagonal``. Preconditioned CG
+(Jacobi) solves each Newton system; a backtracking line search on ``|r|`` guards the
+step. Damping is implicit too. Pinned particles (``free == 0``) keep their velocity.
+
+Loops have fixed maximal lengths (converged iterations are skipped with ``lax.cond``),
+so the step is differentiable in forward and reverse mode; CG goes through
+``lax.custom_linear_solve`` (implicit differentiation of the linear solve).
+Order 1; unconditionally stable for the spring and elastic energies used here.
 """
 from __future__ import annotations
 
@@ -20,20 +24,111 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.sparse.linalg import cg
 
+from ..linalg import solve_spd
 from .base import Integrator
 
-__all__ = ["ImplicitEuler"]
+__all__ = ["ImplicitEuler", "implicit_euler_step"]
 
 
 def _dot(a, b):
     return jnp.sum(a * b)
 
 
+def _kw(e, mass):
+    return {"mass": mass} if getattr(e, "needs_mass", False) else {}
+
+
+def _linear_system(system, x0, v, v0, t1, dt, M, free):
+    """(A, P^-1): Newton matrix and Jacobi preconditioner at velocity guess v."""
+    x = x0 + dt * v
+    effects = getattr(system, "effects", None)
+    if effects is None:  # a system without effect list: its own linearisation
+        def jvp(dx, dv):
+            return system.force_jvp(x, v, t1, dx, dv)
+        d = system.force_jacobian_diagonal(x, v, t1, dt)
+        diag = M if d is None else M + d
+    else:
+        effects = [e for e in effects if getattr(e, "has_force", True)]
+        m_active = (system.mass * system.free).astype(x0.dtype)
+        lins = [e.linearize(x, v, t1) if hasattr(e, "linearize") else None for e in effects]
+        diag = M
+        for e, lin in zip(effects, lins):
+            dg = lin.diagonal(x, dt) if lin is not None else e.force_jacobian_diagonal(x, v, t1, dt)
+            if dg is not None:
+                diag = diag + dg
+
+        def jvp(dx, dv):
+            df = jnp.zeros_like(x)
+            for e, lin in zip(effects, lins):
+                if lin is not None:
+                    df = df + lin.jvp(x, dx, dv)
+                else:
+                    df = df + e.force_jvp(x, v, t1, dx, dv, **_kw(e, m_active)).astype(x.dtype)
+            return df
+
+    def A(w):
+        wf = free * w
+        return free * (M * wf - dt * jvp(dt * wf, wf)) + (1.0 - free) * w
+
+    diag = free * diag + (1.0 - free)
+    inv = 1.0 / jnp.where(diag > 0, diag, 1.0)
+    return A, (lambda w: inv * w)
+
+
+def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=10, rtol=1e-6, atol=0.0, cg_tol=1e-7,
+                        cg_maxiter=400, line_search=4):
+    """One backward Euler step of a particle system; returns ``(x1, v1, info)``.
+
+    ``info``: dict of int ``newton`` (iterations taken), ``cg`` (CG iterations in all),
+    and float ``residual`` (final |r| / |r0|).
+    """
+    t1 = t + dt
+    M = system.mass[:, None].astype(x0.dtype)
+    free = system.free[:, None].astype(x0.dtype)
+
+    def residual(v):
+        return free * (M * (v - v0) - dt * system.force(x0 + dt * v, v, t1))
+
+    r0 = residual(v0)
+    n0 = jnp.sqrt(_dot(r0, r0))
+    thresh = rtol * n0 + atol
+    zero = jnp.asarray(0, jnp.int32)
+
+    def newton(carry, _):
+        def do(c):
+            v, r, rn, it, ncg = c
+            A, P = _linear_system(system, x0, v, v0, t1, dt, M, free)
+            dv, (k, _) = solve_spd(A, -r, P, tol=cg_tol, maxiter=cg_maxiter)
+            v_try = v + dv
+            r_try = residual(v_try)
+            rn_try = jnp.sqrt(_dot(r_try, r_try))
+
+            def backtrack(b, _):
+                alpha = b[0]
+
+                def shrink(_):
+                    a = 0.5 * alpha
+                    vv = v + a * dv
+                    rr = residual(vv)
+                    return a, vv, rr, jnp.sqrt(_dot(rr, rr))
+                return jax.lax.cond(b[3] < rn, lambda _: b, shrink, None), None
+
+            if line_search > 0:
+                init = (jnp.asarray(1.0, v.dtype), v_try, r_try, rn_try)
+                (_, v_try, r_try, rn_try), _ = jax.lax.scan(backtrack, init, None, length=line_search)
+            return v_try, r_try, rn_try, it + 1, ncg + k
+
+        return jax.lax.cond(carry[2] <= thresh, lambda c: c, do, carry), None
+
+    (v1, _, rn, it, ncg), _ = jax.lax.scan(newton, (v0, r0, n0, zero, zero), None, length=newton_iters)
+    info = {"newton": it, "cg": ncg, "residual": rn / jnp.where(n0 > 0, n0, 1.0)}
+    return x0 + dt * v1, v1, info
+
+
 @dataclasses.dataclass(frozen=True)
 class ImplicitEuler(Integrator):
-    """Backward Euler.
+    """Backward Euler (see the module docstring).
 
     Attributes:
       newton_iters: maximal Newton iterations per step.
@@ -53,62 +148,7 @@ class ImplicitEuler(Integrator):
     order = 1
 
     def advance(self, system, x0, v0, t, dt):
-        t1 = t + dt
-        M = system.mass[:, None]
-        free = system.free[:, None]
-
-        def residual(v):
-            r = M * (v - v0) - dt * system.force(x0 + dt * v, v, t1)
-            return free * r
-
-        def matvec_at(v):
-            x = x0 + dt * v
-
-            def A(w):
-                wf = free * w
-                jv = system.force_jvp(x, v, t1, dt * wf, wf)
-                return free * (M * wf - dt * jv) + (1.0 - free) * w
-            return A
-
-        def precond_at(v):
-            x = x0 + dt * v
-            d = system.force_jacobian_diagonal(x, v, t1, dt)
-            diag = M if d is None else M + d
-            diag = free * diag + (1.0 - free)
-            inv = 1.0 / jnp.where(diag > 0, diag, 1.0)
-            return lambda w: inv * w
-
-        r0 = residual(v0)
-        n0 = jnp.sqrt(_dot(r0, r0))
-        thresh = self.rtol * n0 + self.atol
-
-        def newton(carry, _):
-            v, r, rn = carry
-
-            def do(args):
-                v, r, rn = args
-                dv, _ = cg(matvec_at(v), -r, tol=self.cg_tol, maxiter=self.cg_maxiter, M=precond_at(v))
-                v_try = v + dv
-                r_try = residual(v_try)
-                rn_try = jnp.sqrt(_dot(r_try, r_try))
-
-                def backtrack(c, _):
-                    alpha, vt, rt, rnt = c
-
-                    def shrink(_):
-                        a = 0.5 * alpha
-                        vv = v + a * dv
-                        rr = residual(vv)
-                        return a, vv, rr, jnp.sqrt(_dot(rr, rr))
-                    return jax.lax.cond(rnt < rn, lambda _: c, shrink, None), None
-
-                if self.line_search > 0:
-                    init = (jnp.asarray(1.0, v.dtype), v_try, r_try, rn_try)
-                    (_, v_try, r_try, rn_try), _ = jax.lax.scan(backtrack, init, None, length=self.line_search)
-                return v_try, r_try, rn_try
-
-            done = rn <= thresh
-            return jax.lax.cond(done, lambda a: a, do, (v, r, rn)), None
-
-        (v1, _, _), _ = jax.lax.scan(newton, (v0, r0, n0), None, length=self.newton_iters)
-        return x0 + dt * v1, v1
+        x1, v1, _ = implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
+                                        atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
+                                        line_search=self.line_search)
+        return x1, v1
