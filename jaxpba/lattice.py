@@ -3,8 +3,8 @@
 Particles of an ``nx x ny`` lattice are stored row-major (index ``i * ny + j``). A spring
 family is one offset ``(di, dj)`` (``di >= 0``) joining particle ``(i, j)`` to
 ``(i + di, j + dj)`` wherever both exist. On XLA's CPU backend the gathers and
-scatter-adds of a general spring graph dominate a cloth step; slices and pads of the
-(nx, ny, 3) array do the same work without them (see DESIGN.md). The physics is
+scatter-adds of a general spring graph dominate a cloth step; static slices of the
+(nx, ny, 3) array (and in-place adds into them) do the same work without them (see DESIGN.md). The physics is
 exactly :mod:`jaxpba.springs` (tested equal to :class:`jaxpba.Springs`).
 """
 from __future__ import annotations
@@ -151,11 +151,15 @@ class LatticeSprings(Effect):
         return a.reshape(self.shape + (3,))
 
     def _scatter(self, fams, sign_q):
-        out = None
+        """Sum family arrays into (N, 3): +f at each spring's p end, sign_q * f at its q end.
+
+        In-place adds into static slices (dynamic-update-slice): measured 1.5x faster on
+        XLA CPU at 32 x 32 than summing padded copies, and as fast at 256 x 256.
+        """
+        out = jnp.zeros(self.shape + (3,), fams[0].dtype)
         for off, f in zip(self.offsets, fams):
-            pp, pq = _pads(self.shape, off)
-            term = jnp.pad(f, pp) + (sign_q * jnp.pad(f, pq) if sign_q else 0)
-            out = term if out is None else out + term
+            p, q = _slices(self.shape, off)
+            out = out.at[p].add(f).at[q].add(sign_q * f)
         return out.reshape(-1, 3)
 
     def force(self, x, v, t):
