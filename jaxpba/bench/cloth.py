@@ -60,9 +60,13 @@ def _warp_runner(n, steps):
         import warp as wp
     except Exception:
         return None
+    import contextlib
+    import sys
     from ..lattice import family_pairs
     from ..builders import cloth_positions
-    wp.init()
+    wp.config.quiet = True
+    with contextlib.redirect_stdout(sys.stderr):  # the JSON document owns stdout
+        wp.init()
     pos0 = cloth_positions(n)
     pairs = np.concatenate([family_pairs((n, n), o) for o in ((1, 0), (0, 1), (1, 1), (1, -1))]).astype(np.int32)
     rest0 = np.linalg.norm(pos0[pairs[:, 1]] - pos0[pairs[:, 0]], axis=1).astype(np.float32)
@@ -101,10 +105,11 @@ def _warp_runner(n, steps):
     w = wp.array(w0, dtype=float, device=dev)
 
     def run():
-        for _ in range(steps):
-            wp.launch(spring_k, dim=len(pairs), inputs=[x, v, ij, rest, f], device=dev)
-            wp.launch(integrate_k, dim=n * n, inputs=[x, v, f, w], device=dev)
-        wp.synchronize()
+        with contextlib.redirect_stdout(sys.stderr):
+            for _ in range(steps):
+                wp.launch(spring_k, dim=len(pairs), inputs=[x, v, ij, rest, f], device=dev)
+                wp.launch(integrate_k, dim=n * n, inputs=[x, v, f, w], device=dev)
+            wp.synchronize()
         return 0
     return run
 
