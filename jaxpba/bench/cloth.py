@@ -29,26 +29,35 @@ def _jaxpba_runner(scene, steps):
     return f, (scene, scene.initial_state())
 
 
-def _plain_jax_runner(scene_graph, steps):
-    """The peers' hand-written plain-JAX cloth (gather/scatter), arrays passed as arguments."""
-    sp = scene_graph.effects[0]
-    args = dict(i=sp.i, j=sp.j, rest=sp.rest, w=scene_graph.inv_mass)
+def plain_jax_rollout(pos, vel, ks, a, steps):
+    """The peers' hand-written plain-JAX cloth step (gather/scatter) scanned ``steps`` times.
+
+    ``a``: dict of arrays i, j (S,), rest (S,), w (N,) inverse masses; ks: () or (S,).
+    Returns the final positions (N, 3). The baseline of the cloth and grad benchmarks.
+    """
+    i, j, rest, w = a["i"], a["j"], a["rest"], a["w"]
     g = jnp.asarray(G)
 
-    def run(pos, vel, a):
-        i, j, rest, w = a["i"], a["j"], a["rest"], a["w"]
+    def step(c, _):
+        pos, vel = c
+        d = pos[j] - pos[i]
+        l = jnp.sqrt(jnp.sum(d * d, 1))
+        u = d / l[:, None]
+        v = vel[j] - vel[i]
+        f = (ks * (l / rest - 1.0) + KD * jnp.sum(v * u, 1) / rest)[:, None] * u
+        frc = jnp.zeros_like(pos).at[i].add(f).at[j].add(-f)
+        vel = vel + DT * (frc * w[:, None] + g * (w[:, None] > 0))
+        return (pos + DT * vel, vel), None
+    return jax.lax.scan(step, (pos, vel), None, length=steps)[0][0]
 
-        def step(c, _):
-            pos, vel = c
-            d = pos[j] - pos[i]
-            l = jnp.sqrt(jnp.sum(d * d, 1))
-            u = d / l[:, None]
-            v = vel[j] - vel[i]
-            f = (KS * (l / rest - 1.0) + KD * jnp.sum(v * u, 1) / rest)[:, None] * u
-            frc = jnp.zeros_like(pos).at[i].add(f).at[j].add(-f)
-            vel = vel + DT * (frc * w[:, None] + g * (w[:, None] > 0))
-            return (pos + DT * vel, vel), None
-        return jax.lax.scan(step, (pos, vel), None, length=steps)[0][0]
+
+def _plain_jax_runner(scene_graph, steps):
+    """The plain-JAX baseline as a jitted function of (pos, vel, arrays)."""
+    sp = scene_graph.effects[0]
+    args = dict(i=sp.i, j=sp.j, rest=sp.rest, w=scene_graph.inv_mass)
+
+    def run(pos, vel, a):
+        return plain_jax_rollout(pos, vel, KS, a, steps)
 
     P = scene_graph.positions
     return jax.jit(run), (P, jnp.zeros_like(P), args)

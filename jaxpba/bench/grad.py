@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import simulate
 from ..builders import cloth
+from .cloth import plain_jax_rollout
 from .common import best_time, log, report
 
 DT = 1e-4
@@ -51,22 +52,9 @@ def _plain_jax_loss(n, steps):
     g = cloth(n, ks=50.0, kd=0.5, layout="graph")
     sp = g.effects[0]
     args = dict(i=sp.i, j=sp.j, rest=sp.rest, w=g.inv_mass, pos=g.positions)
-    grav = jnp.asarray([0.0, -9.8, 0.0], jnp.float32)
 
     def loss(ks, a):
-        i, j, rest, w = a["i"], a["j"], a["rest"], a["w"]
-
-        def step(c, _):
-            pos, vel = c
-            d = pos[j] - pos[i]
-            l = jnp.sqrt(jnp.sum(d * d, 1))
-            u = d / l[:, None]
-            dv = vel[j] - vel[i]
-            f = (ks * (l / rest - 1.0) + 0.5 * jnp.sum(dv * u, 1) / rest)[:, None] * u
-            frc = jnp.zeros_like(pos).at[i].add(f).at[j].add(-f)
-            vel = vel + DT * (frc * w[:, None] + grav * (w[:, None] > 0))
-            return (pos + DT * vel, vel), None
-        pos = jax.lax.scan(step, (a["pos"], jnp.zeros_like(a["pos"])), None, length=steps)[0][0]
+        pos = plain_jax_rollout(a["pos"], jnp.zeros_like(a["pos"]), ks, a, steps)
         return jnp.sum(pos[:, 1])
     return loss, (jnp.full(sp.i.shape, 50.0, jnp.float32), args)
 
