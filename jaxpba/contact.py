@@ -26,13 +26,19 @@ __all__ = ["GroundPlane", "SphereCollider", "PenaltyContact", "project_contacts"
 _MODES = ("hard", "penalty")
 
 
-def _check_common(name, restitution, friction, mode):
+def _contact_params(name, restitution, friction, stiffness, damping, mode):
+    """Validated contact-material fields shared by every collider (float32 arrays + mode)."""
     if mode not in _MODES:
         raise ValueError(f"{name}.mode: must be one of {_MODES}, got {mode!r}")
     r = np.asarray(restitution)
     if not validate.is_tracer(restitution) and not (0.0 <= float(r) <= 1.0):
         raise ValueError(f"{name}.restitution: must be in [0, 1], got {float(r)}")
     validate.check_nonnegative(f"{name}.friction", friction)
+    validate.check_nonnegative(f"{name}.stiffness", stiffness)
+    validate.check_nonnegative(f"{name}.damping", damping)
+    f = jnp.float32
+    return dict(restitution=jnp.asarray(restitution, f), friction=jnp.asarray(friction, f),
+                stiffness=jnp.asarray(stiffness, f), damping=jnp.asarray(damping, f), mode=mode)
 
 
 @struct.dataclass
@@ -61,11 +67,8 @@ class GroundPlane:
             raise ValueError("ground.normal: must be nonzero")
         n = n / np.linalg.norm(n)
         validate.check_finite("ground.height", height)
-        _check_common("ground", restitution, friction, mode)
-        f = jnp.float32
-        return cls(normal=jnp.asarray(n, f), height=jnp.asarray(height, f), restitution=jnp.asarray(restitution, f),
-                   friction=jnp.asarray(friction, f), stiffness=jnp.asarray(stiffness, f),
-                   damping=jnp.asarray(damping, f), mode=mode)
+        params = _contact_params("ground", restitution, friction, stiffness, damping, mode)
+        return cls(normal=jnp.asarray(n, jnp.float32), height=jnp.asarray(height, jnp.float32), **params)
 
     def distance(self, x):
         """(N,) signed distance [m] (negative inside) and (N, 3) outward normals."""
@@ -95,11 +98,8 @@ class SphereCollider:
         validate.check_shape("sphere.center", c, (3,))
         validate.check_finite("sphere.center", c)
         validate.check_positive("sphere.radius", radius)
-        _check_common("sphere", restitution, friction, mode)
-        f = jnp.float32
-        return cls(center=jnp.asarray(c, f), radius=jnp.asarray(radius, f), restitution=jnp.asarray(restitution, f),
-                   friction=jnp.asarray(friction, f), stiffness=jnp.asarray(stiffness, f),
-                   damping=jnp.asarray(damping, f), mode=mode)
+        params = _contact_params("sphere", restitution, friction, stiffness, damping, mode)
+        return cls(center=jnp.asarray(c, jnp.float32), radius=jnp.asarray(radius, jnp.float32), **params)
 
     def distance(self, x):
         d = x - self.center.astype(x.dtype)

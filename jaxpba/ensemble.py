@@ -48,7 +48,7 @@ from . import integrators as _integrators
 from .forces import Gravity, LinearDrag
 from .lattice import LatticeSprings, _pads, _slices
 from .scene import ParticleState, Scene
-from .simulate import Trajectory, check_dt, simulate as _simulate
+from .simulate import Trajectory, check_dt, scan_frames, simulate as _simulate
 
 __all__ = ["stack", "unstack", "size", "simulate", "fit", "shard", "make_mesh", "batch_last_supported"]
 
@@ -201,7 +201,7 @@ def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save
     def to_first(x, v, t):
         return ParticleState(x=jnp.moveaxis(x, -1, 0), v=jnp.moveaxis(v, -1, 0), t=t, attrs={})
 
-    def one(carry, _):
+    def one(carry):
         x, v, t, bad, k = carry
         x, v = integ.advance(system, x, v, t, dt)
         t = t + dt
@@ -209,31 +209,21 @@ def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save
         if check:
             ok = jnp.all(jnp.isfinite(x), axis=(0, 1)) & jnp.all(jnp.isfinite(v), axis=(0, 1))
             bad = jnp.where((bad < 0) & ~ok, k, bad)
-        return (x, v, t, bad, k), None
+        return x, v, t, bad, k
 
-    def run(carry, n):
-        if n == 0:
-            return carry
-        return jax.lax.scan(one, carry, None, length=n, unroll=min(unroll, n))[0]
-
-    def frame(carry, _):
-        carry = run(carry, save_every)
-        return carry, (carry[2], jax.vmap(save)(to_first(*carry[:3])))
-
-    if checkpoint:
-        frame = jax.checkpoint(frame, prevent_cse=False)
     B = states.x.shape[0]
     carry = (_last(states.x), _last(states.v), states.t, jnp.full((B,), -1, jnp.int32), jnp.asarray(0, jnp.int32))
-    n_frames, rest = divmod(steps, save_every)
     s0 = jax.vmap(save)(states)
-    if n_frames > 0:
-        carry, (ts, saved) = jax.lax.scan(frame, carry, None, length=n_frames)
+    carry, out = scan_frames(one, carry, steps, save_every,
+                             lambda c: (c[2], jax.vmap(save)(to_first(*c[:3]))),
+                             checkpoint=checkpoint, unroll=unroll)
+    if out is not None:
+        ts, saved = out
         ts = ts.T                                                            # (B, F)
         saved = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), saved)
     else:
         ts = jnp.zeros((B, 0), jnp.result_type(states.t))
         saved = jax.tree_util.tree_map(lambda a: jnp.zeros((B, 0) + jnp.shape(a)[1:], jnp.result_type(a)), s0)
-    carry = run(carry, rest)
     times = jnp.concatenate([jnp.asarray(states.t, ts.dtype)[:, None], ts], axis=1)
     frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[:, None], a], axis=1), s0, saved)
     final = to_first(*carry[:3])

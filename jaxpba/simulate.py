@@ -21,7 +21,7 @@ import numpy as np
 
 from . import struct
 
-__all__ = ["simulate", "Trajectory", "NonFiniteError", "check_dt"]
+__all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "check_dt"]
 
 
 class NonFiniteError(FloatingPointError, ValueError):
@@ -86,6 +86,42 @@ def check_dt(dt) -> None:
         raise ValueError(f"dt: must be finite and > 0, got {float(val)}")
 
 
+CHECKPOINT_MODES = (False, True, "step", "frame")
+
+
+def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callable, *,
+                checkpoint=False, unroll: int = 1):
+    """The scan driver behind :func:`simulate` (and the ensemble's batch-last path).
+
+    Runs ``carry = one(carry)`` ``steps`` times: ``steps // save_every`` frames of
+    ``save_every`` steps, each emitting ``emit(carry)``, then the remaining steps.
+    ``checkpoint`` as in :func:`simulate`. Returns ``(carry, stacked emits or None)``
+    (None when there is no whole frame).
+    """
+    if checkpoint not in CHECKPOINT_MODES:
+        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
+    body = (lambda c, _: (one(c), None))
+    if checkpoint:
+        body = jax.checkpoint(body, prevent_cse=False)
+
+    def run(c, n):
+        if n == 0:
+            return c
+        return jax.lax.scan(body, c, None, length=n, unroll=min(unroll, n))[0]
+
+    def frame(c, _):
+        c = run(c, save_every)
+        return c, emit(c)
+
+    if checkpoint in (True, "frame"):
+        frame = jax.checkpoint(frame, prevent_cse=False)
+    n_frames, rest = divmod(steps, save_every)
+    out = None
+    if n_frames > 0:
+        carry, out = jax.lax.scan(frame, carry, None, length=n_frames)
+    return run(carry, rest), out
+
+
 def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
@@ -129,39 +165,23 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
     save = save if save is not None else (lambda s: s)
     dt = jnp.asarray(dt, dtype=jnp.result_type(state.t))
 
-    def one(carry, _):
+    def one(carry):
         s, bad, k = carry
         s = scene.step(s, dt, integrator)
         k = k + 1
         if check:
             bad = jnp.where((bad < 0) & ~_all_finite(s), k, bad)
-        return (s, bad, k), None
+        return s, bad, k
 
-    def run(carry, n):
-        if n == 0:
-            return carry
-        return jax.lax.scan(one, carry, None, length=n, unroll=min(unroll, n))[0]
-
-    def frame(carry, _):
-        carry = run(carry, save_every)
-        return carry, (carry[0].t, save(carry[0]))
-
-    if checkpoint not in (False, True, "step", "frame"):
-        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
-    if checkpoint:
-        one = jax.checkpoint(one, prevent_cse=False)
-    if checkpoint in (True, "frame"):
-        frame = jax.checkpoint(frame, prevent_cse=False)
-
-    n_frames, rest = divmod(steps, save_every)
     carry = (state, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32))
-    if n_frames > 0:
-        carry, (ts, saved) = jax.lax.scan(frame, carry, None, length=n_frames)
+    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, save(c[0])),
+                             checkpoint=checkpoint, unroll=unroll)
+    if out is not None:
+        ts, saved = out
     else:
         ts = jnp.zeros((0,), jnp.result_type(state.t))
         saved = jax.tree_util.tree_map(lambda a: jnp.zeros((0,) + jnp.shape(a), jnp.result_type(a)),
                                        save(state))
-    carry = run(carry, rest)
     s0 = save(state)
     times = jnp.concatenate([jnp.reshape(jnp.asarray(state.t, ts.dtype), (1,)), ts])
     frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[None], a]), s0, saved)

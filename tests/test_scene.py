@@ -67,6 +67,10 @@ def test_other_validation_messages():
         scene.initial_state(attrs={"colour": np.zeros((2, 3))})
     with pytest.raises(ValueError, match="ground.restitution: must be in"):
         jp.GroundPlane.create(restitution=1.5)
+    with pytest.raises(ValueError, match="ground.stiffness: must be >= 0"):
+        jp.GroundPlane.create(stiffness=-1.0, mode="penalty")
+    with pytest.raises(ValueError, match="ground.mode: must be one of"):
+        jp.GroundPlane.create(mode="soft")
     with pytest.raises(ValueError, match="sphere.radius: must be > 0"):
         jp.SphereCollider.create([0, 0, 0], -1.0)
     with pytest.raises(ValueError, match=r"anchors.index\[0\]: index 9 out of range"):

@@ -18,13 +18,10 @@ __all__ = ["FEMImplicitEuler", "implicit_euler_step"]
 class FEMImplicitEuler(ImplicitEuler):
     """Backward Euler for scenes with FEM effects (pass as ``integrator=`` to simulate).
 
-    Attributes: newton_iters (max), rtol/atol (stop at ``|r| <= rtol |r0| + atol``),
-    cg_tol (relative) and cg_maxiter per linear solve, line_search (max halvings).
+    Same attributes as :class:`jaxpba.ImplicitEuler`; only the CG and line-search
+    defaults differ.
     """
 
-    newton_iters: int = 10
-    rtol: float = 1e-6
-    atol: float = 0.0
     cg_tol: float = 1e-6
     cg_maxiter: int = 300
     line_search: int = 6

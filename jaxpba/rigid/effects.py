@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..springs import safe_norm
 from .. import struct
 from .. import validate as V
 from . import quat
@@ -109,12 +110,6 @@ class PointForce:
         return (jax.ops.segment_sum(f, b, B), jax.ops.segment_sum(jnp.cross(r, f), b, B))
 
 
-def _safe_len(d):
-    d2 = jnp.sum(d * d, axis=-1)
-    pos = d2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0), pos
-
-
 @struct.dataclass
 class PointSprings:
     """Damped springs between points on bodies, or a body point and a fixed anchor.
@@ -165,7 +160,8 @@ class PointSprings:
     def wrench(self, scene, state, kin):
         a, b, anchored, ra, rb, pa, va, pb, vb = self._ends(state, kin)
         d = pa - pb
-        length, pos = _safe_len(d)
+        length = safe_norm(d)
+        pos = length > 0
         l0 = jnp.broadcast_to(jnp.asarray(self.rest_length, d.dtype), length.shape)
         scale = jnp.where(l0 > 0, 1.0 - l0 / jnp.where(pos, length, 1.0), 1.0)
         k = jnp.asarray(self.stiffness, d.dtype)
@@ -182,7 +178,7 @@ class PointSprings:
     def energy(self, scene, state):
         kin_like = _pose_only(scene, state)
         *_, pa, _, pb, _ = self._ends(state, kin_like)
-        length, _ = _safe_len(pa - pb)
+        length = safe_norm(pa - pb)
         k = jnp.asarray(self.stiffness, length.dtype)
         return 0.5 * jnp.sum(k * (length - self.rest_length) ** 2)
 

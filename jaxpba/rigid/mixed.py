@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..springs import safe_norm
 from .. import struct
 from .. import validate as V
 from ..effects import Effect
@@ -25,12 +26,6 @@ from .scene import RigidScene
 from .state import RigidState
 
 __all__ = ["CouplingSprings", "MixedScene", "MixedState"]
-
-
-def _safe_len(d):
-    d2 = jnp.sum(d * d, axis=-1)
-    pos = d2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0), pos
 
 
 @struct.dataclass
@@ -72,7 +67,8 @@ class CouplingSprings:
     def forces(self, ps: ParticleState, rigid: RigidScene, rs: RigidState, kin):
         """(particle forces (N, 3), body forces (B, 3), body torques (B, 3)), N and N m."""
         i, b, r, d, dv = self._geometry(ps, kin, rs)
-        length, pos = _safe_len(d)
+        length = safe_norm(d)
+        pos = length > 0
         l0 = jnp.broadcast_to(jnp.asarray(self.rest_length, d.dtype), length.shape)
         scale = jnp.where(l0 > 0, 1.0 - l0 / jnp.where(pos, length, 1.0), 1.0)
         u = jnp.where(pos[:, None], d / jnp.where(pos, length, 1.0)[:, None], 0.0)
@@ -84,7 +80,7 @@ class CouplingSprings:
 
     def energy(self, ps, rigid, rs, kin):
         _, _, _, d, _ = self._geometry(ps, kin, rs)
-        length, _ = _safe_len(d)
+        length = safe_norm(d)
         return 0.5 * jnp.sum(jnp.asarray(self.stiffness, d.dtype) * (length - self.rest_length) ** 2)
 
 
