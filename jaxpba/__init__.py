@@ -7,6 +7,7 @@ driver (:func:`simulate`); rigid bodies (:mod:`jaxpba.rigid`), elastic FEM
 from . import integrators, struct, validate
 from .builders import chain, cloth, cloth_positions
 from .contact import GroundPlane, PenaltyContact, SphereCollider
+from .geometry import Plane, Shape, Sphere
 from .diagnostics import angular_momentum, diagnostics, energy_report, kinetic_energy, linear_momentum
 from .effects import ConservativeEffect, Effect
 from .forces import Aging, Gravity, LinearDrag, UserForce, VelocityField
@@ -21,7 +22,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "struct", "validate", "integrators", "simulate", "Trajectory", "NonFiniteError",
-    "Scene", "ParticleState", "PassiveScene", "Effect", "ConservativeEffect",
+    "Scene", "ParticleState", "Plane", "Sphere", "Shape", "PassiveScene", "Effect", "ConservativeEffect",
     "Gravity", "LinearDrag", "VelocityField", "UserForce", "Aging",
     "Springs", "Anchors", "LatticeSprings", "safe_norm",
     "GroundPlane", "SphereCollider", "PenaltyContact",
