@@ -1,14 +1,18 @@
 """Damped springs between particles (course 1.3) and anchors to fixed points.
 
-The strain-normalised damped spring between particles p and q, with rest length r,
-stiffness ks [N] (force per unit strain) and damping kd [N s]::
+The one spring law of the library (graph springs, lattice springs, anchors, rigid point
+springs, particle-body coupling and the batch-last ensemble all call it). For a spring
+from p to q with rest length r, stiffness ks and damping kd::
 
-    d = x_q - x_p,  l = |d|,  n = d / l
-    f_p = [ks (l/r - 1) + kd ((v_q - v_p) . d) / (r l)] n,     f_q = -f_p
+    d = x_q - x_p,  l = |d|,  n = d / l,  k = ks / r,  c = kd / r      (r > 0)
+    f_p = [k (l - r) + c ((v_q - v_p) . n)] n,     f_q = -f_p
 
-Its potential energy is ``E = ks r (l/r - 1)^2 / 2`` [J], and ``-grad E`` equals the
-elastic part of ``f`` (tested). At coincident endpoints (l = 0) the direction is taken
-as 0, so forces and gradients stay finite.
+which for r > 0 is the course's strain-normalised spring ``ks (l/r - 1) + kd (dv.n)/r``
+with ``ks`` in N (force per unit strain) and ``kd`` in N s. A zero-length spring (r = 0)
+uses ``k = ks`` [N/m] and ``c = kd`` [N s/m] directly: ``f_p = ks d + kd (dv.n) n``.
+Its potential energy is ``E = k (l - r)^2 / 2`` [J], and ``-grad E`` equals the elastic
+part of ``f`` (tested). At coincident endpoints (l = 0) the direction is taken as 0, so
+forces and gradients stay finite.
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ import numpy as np
 from . import struct, validate
 from .effects import Effect
 
-__all__ = ["safe_norm", "spring_forces", "spring_energy", "Springs", "Anchors"]
+__all__ = ["safe_norm", "spring_law", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
 
 
 def safe_norm(d, axis=-1, keepdims=False):
@@ -36,25 +40,39 @@ def _unit(d, l):
     return jnp.where((l > 0)[..., None], d / lsafe[..., None], 0.0)
 
 
-def spring_pair_forces(d, dv, ks, kd, rest):
-    """Force on the first endpoint of each spring.
+def per_length(ks, kd, rest):
+    """(k, c): stiffness [N/m] and damping [N s/m] per unit length of the spring law:
+    ``ks / r`` and ``kd / r`` for r > 0, ``ks`` and ``kd`` for zero-length springs."""
+    pos = rest > 0
+    r = jnp.where(pos, rest, 1.0)
+    return jnp.where(pos, ks / r, ks), jnp.where(pos, kd / r, kd)
+
+
+def spring_law(d, dv, ks, kd, rest):
+    """Force on the first endpoint of each spring (the module docstring's law).
 
     Args:
       d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s];
-      ks, kd, rest: (...) or broadcastable, stiffness [N], damping [N s], rest length [m].
+      ks, kd, rest: (...) or broadcastable: stiffness [N] (N/m at rest 0), damping [N s]
+        (N s/m at rest 0), rest length [m] (>= 0).
     Returns:
       (..., 3) f_p [N] (f_q = -f_p).
     """
     l = safe_norm(d)
     n = _unit(d, l)
-    mag = ks * (l / rest - 1.0) + kd * jnp.sum(dv * n, axis=-1) / rest
+    k, c = per_length(ks, kd, rest)
+    mag = k * (l - rest) + c * jnp.sum(dv * n, axis=-1)
     return mag[..., None] * n
+
+
+spring_pair_forces = spring_law
 
 
 def spring_pair_energy(d, ks, rest):
     """(...) energy ``ks r (l/r - 1)^2 / 2`` [J] of springs with extension vector d."""
     l = safe_norm(d)
-    return 0.5 * ks * rest * (l / rest - 1.0) ** 2
+    k, _ = per_length(ks, 0.0, rest)
+    return 0.5 * k * (l - rest) ** 2
 
 
 def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
@@ -73,8 +91,9 @@ def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
         c = jnp.maximum(c, 0.0)
     ndx = jnp.sum(n * ddx, -1)
     ndv = jnp.sum(n * ddv, -1)
-    el = (ks / rest)[..., None] * (ndx[..., None] * n + c[..., None] * (ddx - ndx[..., None] * n))
-    return el + (kd / rest * ndv)[..., None] * n
+    k, cd = per_length(ks, kd, rest)
+    el = jnp.asarray(k)[..., None] * (ndx[..., None] * n + c[..., None] * (ddx - ndx[..., None] * n))
+    return el + (cd * ndv)[..., None] * n
 
 
 def spring_pair_diag(d, ks, kd, rest, dt):
@@ -84,7 +103,8 @@ def spring_pair_diag(d, ks, kd, rest, dt):
     lsafe = jnp.where(l > 0, l, 1.0)
     c = jnp.maximum(jnp.where(l > 0, 1.0 - rest / lsafe, 0.0), 0.0)
     nn = n * n
-    return (dt * dt * ks / rest)[..., None] * (nn + c[..., None] * (1.0 - nn)) + (dt * kd / rest)[..., None] * nn
+    k, cd = per_length(ks, kd, rest)
+    return (dt * dt * k)[..., None] * (nn + c[..., None] * (1.0 - nn)) + (dt * cd)[..., None] * nn
 
 
 def spring_forces(x, v, i, j, ks, kd, rest):

@@ -57,7 +57,8 @@ def equilibrium(elastic, x0, *, free=None, f_ext=None, newton_iters=30, rtol=1e-
                 wf = fr * w
                 return fr * (K.matvec(wf) + regularization * wf) + (1.0 - fr) * w
 
-            dx, (k, _) = solve_spd(A, -g, lambda w: inv * w, tol=cg_tol, maxiter=cg_maxiter)
+            dx, cginfo = solve_spd(A, -g, lambda w: inv * w, tol=cg_tol, maxiter=cg_maxiter)
+            k = cginfo.iterations
             e0 = potential(x)
             slope = jnp.sum(g * dx)
 

@@ -99,7 +99,8 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=10, rtol=1e-6, at
         def do(c):
             v, r, rn, it, ncg = c
             A, P = _linear_system(system, x0, v, v0, t1, dt, M, free)
-            dv, (k, _) = solve_spd(A, -r, P, tol=cg_tol, maxiter=cg_maxiter)
+            dv, cginfo = solve_spd(A, -r, P, tol=cg_tol, maxiter=cg_maxiter)
+            k = cginfo.iterations
             v_try = v + dv
             r_try = residual(v_try)
             rn_try = jnp.sqrt(_dot(r_try, r_try))
