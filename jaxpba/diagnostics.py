@@ -44,14 +44,14 @@ def energy_report(scene, state) -> Dict[str, jnp.ndarray]:
 def diagnostics(scene, traj) -> Dict[str, jnp.ndarray]:
     """Per-frame energies and momenta of a trajectory whose frames are full states.
 
-    Returns a dict of arrays with leading axis F (frames): kinetic, each potential,
-    potential, total (J); linear_momentum (F, 3); angular_momentum (F, 3); and times.
+    Works for every family: each scene class provides ``energy_report(state) -> dict``
+    (kinetic, each potential, potential, total [J], and the momenta it conserves),
+    vmapped here over the frames. Returns a dict of arrays with leading axis F (frames),
+    plus ``times``.
     """
-    def one(s):
-        d = energy_report(scene, s)
-        d["linear_momentum"] = linear_momentum(scene, s)
-        d["angular_momentum"] = angular_momentum(scene, s)
-        return d
-    out = jax.vmap(one)(traj.frames)
+    report = getattr(type(scene), "energy_report", None)
+    if report is None:
+        raise ValueError(f"scene: {type(scene).__name__} has no diagnostics (no energy_report method)")
+    out = jax.vmap(lambda s: scene.energy_report(s))(traj.frames)
     out["times"] = traj.times
     return out

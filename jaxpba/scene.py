@@ -220,6 +220,15 @@ class Scene:
                 out[e.label] = out.get(e.label, 0.0) + val
         return out
 
+    def energy_report(self, state) -> Dict[str, jnp.ndarray]:
+        """Kinetic, each potential, potential and total energy [J]; linear and angular
+        momentum (3,) of one state (what :func:`jaxpba.diagnostics` reports per frame)."""
+        from .diagnostics import angular_momentum, energy_report, linear_momentum
+        d = energy_report(self, state)
+        d["linear_momentum"] = linear_momentum(self, state)
+        d["angular_momentum"] = angular_momentum(self, state)
+        return d
+
     def step(self, state: ParticleState, dt, integrator=None) -> ParticleState:
         """One step: integrator, then hard contacts, then attribute updates."""
         integ = _integrators.get(self.default_integrator if integrator is None else integrator)

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import struct
 
-__all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "check_dt"]
+__all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "check_dt", "check_count"]
 
 
 class NonFiniteError(FloatingPointError, ValueError):
@@ -43,12 +43,30 @@ class Trajectory:
       final: the state after the last step (not stacked).
       first_nonfinite: int scalar, the first step (1-based) whose state held a NaN/Inf,
         or -1 if none (only tracked with ``check=True``; else -1).
+      stats: solver statistics of the steps (implicit integrators), or None.
     """
 
     times: jnp.ndarray
     frames: Any
     final: Any
     first_nonfinite: jnp.ndarray
+    stats: Any = None
+
+    @classmethod
+    def from_scan(cls, state0, out, final, first_nonfinite, save: Optional[Callable] = None, stats=None):
+        """The one way frames are stitched: frame 0 is ``save(state0)``, then the scan's
+        per-frame ``out = (times (F-1,), saved pytree)`` (or None when no whole frame ran)."""
+        save = save if save is not None else (lambda s: s)
+        s0 = save(state0)
+        tdt = jnp.result_type(state0.t)
+        if out is not None:
+            ts, saved = out
+        else:
+            ts = jnp.zeros((0,), tdt)
+            saved = jax.tree_util.tree_map(lambda a: jnp.zeros((0,) + jnp.shape(a), jnp.result_type(a)), s0)
+        times = jnp.concatenate([jnp.reshape(jnp.asarray(state0.t, ts.dtype), (1,)), ts])
+        frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[None], a]), s0, saved)
+        return cls(times=times, frames=frames, final=final, first_nonfinite=first_nonfinite, stats=stats)
 
     @property
     def num_frames(self) -> int:
@@ -126,19 +144,40 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def check_count(name: str, value, minimum: int = 0) -> int:
+    """A Python int >= ``minimum`` from ``value`` (ints, integral numpy scalars); else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, (float, np.floating)) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise ValueError(f"{name}: must be an integer, got {value!r}")
+    value = int(value)
+    if value < minimum:
+        raise ValueError(f"{name}: must be >= {minimum}, got {value}")
+    return value
+
+
 def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int = 1,
              save: Optional[Callable] = None, checkpoint: bool = False,
              check: bool = False, unroll: int = 1) -> Trajectory:
     """Advance ``state`` by ``steps`` steps of size ``dt`` and return saved frames.
 
+    Compiled code is cached per scene *structure* and static options: a second call with
+    new parameter values (spring constants, masses, initial state, dt) reuses it without
+    tracing again. There is no need to wrap ``simulate`` in ``jax.jit`` yourself, except
+    to fuse it with your own code (a loss, say); under ``jit``/``grad``/``vmap`` it
+    simply becomes part of the outer computation.
+
     Args:
       scene: the scene (static structure + parameters); see module docstring.
-      state: initial state pytree (with a scalar time ``t``).
+      state: initial state pytree (with a scalar time ``t``); it must belong to the
+        scene (checked before tracing by the scene's ``preflight``).
       dt: step size in seconds (scalar, may be traced; a concrete one must be > 0).
-      steps: number of steps (static Python int >= 0).
+      steps: number of steps (an integer >= 0).
       integrator: which method (static); ``None`` uses ``scene.default_integrator``.
-      save_every: save a frame every this many steps (static, >= 1).
-      save: function state -> pytree saved per frame (default: the whole state).
+      save_every: save a frame every this many steps (an integer >= 1).
+      save: function state -> pytree saved per frame (default: the whole state); it is
+        static (a new lambda per call compiles again).
       checkpoint: reverse-mode memory/time trade (static). ``False``: store every
         step's intermediates. ``"step"``: rematerialise each step from its input state
         (stores one state per step; on stencil-heavy steps this is also faster, as
@@ -147,22 +186,32 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         ``steps / save_every + save_every`` states (pick ``save_every`` ~ sqrt(steps)).
       check: track the first step with a non-finite state; raises
         :class:`NonFiniteError` when called outside ``jit``, else sets
-        ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`).
+        ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`). Scenes may
+        also raise on unstable settings found before the run.
       unroll: inner scan unroll factor (static).
 
     Returns:
       :class:`Trajectory` with ``num_frames = steps // save_every + 1``.
     """
-    steps = int(steps)
-    save_every = int(save_every)
-    if steps < 0:
-        raise ValueError(f"steps: must be >= 0, got {steps}")
-    if save_every < 1:
-        raise ValueError(f"save_every: must be >= 1, got {save_every}")
+    steps = check_count("steps", steps, 0)
+    save_every = check_count("save_every", save_every, 1)
+    unroll = check_count("unroll", unroll, 1)
+    if checkpoint not in CHECKPOINT_MODES:
+        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
     check_dt(dt)
     if integrator is None:
         integrator = scene.default_integrator
-    save = save if save is not None else (lambda s: s)
+    preflight = getattr(scene, "preflight", None)
+    if preflight is not None:
+        preflight(state, dt, integrator=integrator, check=check)
+    traj = _simulate_jit(scene, state, dt, steps=steps, integrator=integrator, save_every=save_every,
+                         save=save, checkpoint=checkpoint, check=check, unroll=unroll)
+    if check and _is_concrete(traj.first_nonfinite):
+        traj.raise_if_nonfinite()
+    return traj
+
+
+def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll):
     dt = jnp.asarray(dt, dtype=jnp.result_type(state.t))
 
     def one(carry):
@@ -173,19 +222,12 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
             bad = jnp.where((bad < 0) & ~_all_finite(s), k, bad)
         return s, bad, k
 
+    emit_save = save if save is not None else (lambda s: s)
     carry = (state, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32))
-    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, save(c[0])),
+    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, emit_save(c[0])),
                              checkpoint=checkpoint, unroll=unroll)
-    if out is not None:
-        ts, saved = out
-    else:
-        ts = jnp.zeros((0,), jnp.result_type(state.t))
-        saved = jax.tree_util.tree_map(lambda a: jnp.zeros((0,) + jnp.shape(a), jnp.result_type(a)),
-                                       save(state))
-    s0 = save(state)
-    times = jnp.concatenate([jnp.reshape(jnp.asarray(state.t, ts.dtype), (1,)), ts])
-    frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[None], a]), s0, saved)
-    traj = Trajectory(times=times, frames=frames, final=carry[0], first_nonfinite=carry[1])
-    if check and _is_concrete(traj.first_nonfinite):
-        traj.raise_if_nonfinite()
-    return traj
+    return Trajectory.from_scan(state, out, carry[0], carry[1], save)
+
+
+_simulate_jit = jax.jit(_simulate_impl, static_argnames=("steps", "integrator", "save_every", "save",
+                                                         "checkpoint", "check", "unroll"))
