@@ -144,7 +144,7 @@ class PenaltyContact(Effect):
 
     label = "contact"
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         c = self.collider
         phi, n = c.distance(x)
         pen = jnp.maximum(-phi, 0.0)
@@ -155,6 +155,6 @@ class PenaltyContact(Effect):
         ft = -(c.friction.astype(x.dtype) * fn / jnp.sqrt(jnp.sum(vt * vt, -1) + eps * eps))[:, None] * vt
         return fn[:, None] * n + ft
 
-    def energy(self, x, **kw):
+    def energy(self, x, ctx=None):
         phi, _ = self.collider.distance(x)
         return 0.5 * jnp.sum(self.collider.stiffness.astype(x.dtype) * jnp.maximum(-phi, 0.0) ** 2)

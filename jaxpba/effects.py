@@ -1,58 +1,122 @@
-"""The effect protocol: what a scene is made of.
+"""The effect protocol: what a particle scene is made of.
 
 A particle scene (:class:`jaxpba.Scene`) is masses plus a tuple of effects. Each effect
 is a ``@struct.dataclass`` pytree (its arrays are traced parameters; its static fields
-are structure) that contributes
+are structure). Every method takes the scene's :class:`Context` explicitly (masses and
+pins), so no effect needs flags or keyword plumbing:
 
-* ``force(x, v, t) -> (N, 3)``: force on every particle [N], and
-* ``energy(x) -> ()``: its potential energy [J] (0 for non-conservative effects),
-
-and, for the implicit integrator,
-
-* ``force_jvp(x, v, t, dx, dv) -> (N, 3)``: the linearised change of its force,
-  ``(df/dx) dx + (df/dv) dv``. The default is exact (``jax.jvp`` of ``force``). Effects
+* ``force(x, v, t, ctx) -> (N, 3)`` [N], or ``None`` for an effect that applies no force
+  (nothing is traced for it);
+* ``energy(x, ctx) -> ()`` [J], its potential energy, or ``None`` for an effect without
+  one (drag, damping, user forces without an energy);
+* ``linearize(x, v, t, ctx) -> Linearization`` (or ``None`` with no force): the force's
+  change ``df = (df/dx) dx + (df/dv) dv`` as ``jvp(dx, dv)``, and ``diagonal(dt)``, the
+  diagonal of ``-(dt^2 df/dx + dt df/dv)`` (N, 3) for a Jacobi preconditioner, or
+  ``None``. The default is exact (``jax.jvp`` of ``force``) without a diagonal; effects
   whose energy is not convex override it with a definiteness-projected version
-  (``df/dx`` negative semidefinite), so that the Newton matrix ``M - dt^2 df/dx - dt df/dv``
-  stays symmetric positive definite for conjugate gradients.
-* ``force_jacobian_diagonal(x, v, t, dt) -> (N, 3)`` (optional, may return ``None``):
-  the diagonal of ``-(dt^2 df/dx + dt df/dv)``, used as a Jacobi preconditioner.
+  (``df/dx`` negative semidefinite) so that implicit Euler's Newton matrix
+  ``M - dt^2 df/dx - dt df/dv`` stays symmetric positive definite for CG. Effects whose
+  linearisation is expensive (FEM's per-element Hessians) build it once here and apply
+  it in every CG product.
+* ``update_attrs(attrs, dt) -> attrs``: per-particle attributes after a step (default:
+  unchanged).
+* ``validate(num_particles)``: host-side checks against the scene, when it is built.
 
-Effects contain only the computation they need: a scene's traced step is the sum of its
-effects' forces and nothing else.
+A scene's traced step is the sum of its effects' forces and nothing else.
 """
 from __future__ import annotations
+
+from typing import Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["Effect", "ConservativeEffect"]
+from . import struct
+
+__all__ = ["Context", "Effect", "ConservativeEffect", "Linearization", "SumLinearization", "jvp_linearization"]
+
+
+@struct.dataclass
+class Context:
+    """What effects may read of their scene besides positions and velocities.
+
+    Attributes:
+      mass: (N,) masses [kg] of the free particles, 0 where pinned (pinned particles
+        feel no body force and carry no momentum).
+      free: (N,) 1.0 for free particles, 0.0 for pinned ones.
+    """
+
+    mass: jnp.ndarray
+    free: jnp.ndarray
+
+
+class Linearization:
+    """A force linearised at one point: ``jvp(dx, dv) -> df`` (N, 3) and
+    ``diagonal(dt) -> (N, 3) or None`` (the diagonal of ``-(dt^2 df/dx + dt df/dv)``)."""
+
+    def __init__(self, jvp: Callable, diagonal: Optional[Callable] = None):
+        self._jvp = jvp
+        self._diagonal = diagonal
+
+    def jvp(self, dx, dv):
+        return self._jvp(dx, dv)
+
+    def diagonal(self, dt):
+        return None if self._diagonal is None else self._diagonal(dt)
+
+
+class SumLinearization(Linearization):
+    """The sum of several linearisations (a scene's, from its effects')."""
+
+    def __init__(self, parts: Sequence, dtype=None):
+        self.parts = tuple(p for p in parts if p is not None)
+        self.dtype = dtype
+
+    def jvp(self, dx, dv):
+        df = jnp.zeros_like(dx)
+        for p in self.parts:
+            df = df + p.jvp(dx, dv).astype(dx.dtype)
+        return df
+
+    def diagonal(self, dt):
+        out = None
+        for p in self.parts:
+            d = p.diagonal(dt)
+            if d is not None:
+                out = d if out is None else out + d
+        return out
+
+
+def jvp_linearization(force: Callable, x, v) -> Linearization:
+    """The exact linearisation of ``force(x, v)`` by forward-mode autodiff (no diagonal)."""
+    return Linearization(lambda dx, dv: jax.jvp(force, (x, v), (dx, dv))[1])
 
 
 class Effect:
     """Base class of scene effects (subclasses are ``@struct.dataclass`` pytrees)."""
 
-    #: True for effects whose force is -grad energy (used by diagnostics)
+    #: True for effects whose whole force is -grad energy (exactly conservative)
     conservative = False
     #: name used in diagnostics (energy per effect)
     label = "effect"
-    #: False for effects that only update attributes (no force term is traced)
-    has_force = True
-    #: True for effects called with keyword ``mass`` ((N,) [kg], 0 where pinned)
-    needs_mass = False
-    #: True for effects with ``update_attrs(attrs, dt) -> attrs``
-    updates_attrs = False
 
-    def force(self, x, v, t):
-        raise NotImplementedError
-
-    def energy(self, x, **kw):
-        return jnp.zeros((), x.dtype)
-
-    def force_jvp(self, x, v, t, dx, dv, **kw):
-        return jax.jvp(lambda xx, vv: self.force(xx, vv, t, **kw), (x, v), (dx, dv))[1]
-
-    def force_jacobian_diagonal(self, x, v, t, dt):
+    def force(self, x, v, t, ctx: Optional[Context] = None):
+        """(N, 3) force [N], or None if this effect applies none."""
         return None
+
+    def energy(self, x, ctx: Optional[Context] = None):
+        """() potential energy [J], or None if this effect has none."""
+        return None
+
+    def linearize(self, x, v, t, ctx: Optional[Context] = None):
+        """:class:`Linearization` of the force at (x, v, t) (default: exact, by jvp)."""
+        if type(self).force is Effect.force:
+            return None
+        return jvp_linearization(lambda xx, vv: self.force(xx, vv, t, ctx), x, v)
+
+    def update_attrs(self, attrs, dt):
+        """Per-particle attributes after a step of size dt (default: unchanged)."""
+        return attrs
 
     def validate(self, num_particles: int) -> None:
         """Host-side checks against the scene (called once when the scene is built)."""
@@ -63,5 +127,8 @@ class ConservativeEffect(Effect):
 
     conservative = True
 
-    def force(self, x, v, t, **kw):
-        return -jax.grad(lambda xx: self.energy(xx, **kw))(x)
+    def energy(self, x, ctx: Optional[Context] = None):
+        raise NotImplementedError
+
+    def force(self, x, v, t, ctx: Optional[Context] = None):
+        return -jax.grad(lambda xx: self.energy(xx, ctx))(x)

@@ -1,7 +1,7 @@
 """Body forces on particles: gravity, linear drag, a user velocity field, user forces.
 
-Effects with ``needs_mass = True`` are called with the scene's masses as keyword
-``mass`` ((N,) [kg], 0 for pinned particles so they feel nothing).
+Body forces read the scene's masses from the :class:`~jaxpba.effects.Context`
+(0 for pinned particles, so they feel nothing).
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import struct, validate
-from .effects import Effect
+from .effects import Effect, Linearization
 
 __all__ = ["Gravity", "LinearDrag", "VelocityField", "UserForce", "Aging"]
 
@@ -26,7 +26,6 @@ class Gravity(Effect):
 
     g: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, -9.8, 0.0], jnp.float32))
 
-    needs_mass = True
     conservative = True
     label = "gravity"
 
@@ -37,14 +36,20 @@ class Gravity(Effect):
         validate.check_finite("gravity.g", g)
         return cls(g=jnp.asarray(g))
 
-    def force(self, x, v, t, *, mass):
-        return mass[:, None] * self.g.astype(x.dtype)
+    @staticmethod
+    def _mass(ctx):
+        if ctx is None:
+            raise ValueError("gravity: needs the scene context (masses); call it through a Scene")
+        return ctx.mass
 
-    def energy(self, x, *, mass):
-        return -jnp.sum(mass * (x @ self.g.astype(x.dtype)))
+    def force(self, x, v, t, ctx=None):
+        return self._mass(ctx)[:, None].astype(x.dtype) * self.g.astype(x.dtype)
 
-    def force_jvp(self, x, v, t, dx, dv, *, mass):
-        return jnp.zeros_like(x)
+    def energy(self, x, ctx=None):
+        return -jnp.sum(self._mass(ctx).astype(x.dtype) * (x @ self.g.astype(x.dtype)))
+
+    def linearize(self, x, v, t, ctx=None):
+        return None                               # constant force: no stiffness, no damping
 
 
 @struct.dataclass
@@ -66,15 +71,13 @@ class LinearDrag(Effect):
         c = jnp.asarray(self.c, x.dtype)
         return c[:, None] if c.ndim == 1 else c
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         wind = self.wind.astype(x.dtype)
         return -self._c(x) * (v - wind)
 
-    def force_jvp(self, x, v, t, dx, dv):
-        return -self._c(x) * dv
-
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        return jnp.broadcast_to(dt * self._c(x), x.shape)
+    def linearize(self, x, v, t, ctx=None):
+        c = self._c(x)
+        return Linearization(lambda dx, dv: -c * dv, lambda dt: jnp.broadcast_to(dt * c, x.shape))
 
     def validate(self, num_particles):
         c = jnp.asarray(self.c)
@@ -96,7 +99,7 @@ class VelocityField(Effect):
 
     label = "velocity_field"
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         c = jnp.asarray(self.c, x.dtype)
         c = c[:, None] if c.ndim == 1 else c
         return c * (self.fn(x, t, self.params) - v)
@@ -116,12 +119,12 @@ class UserForce(Effect):
 
     label = "user_force"
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         return self.fn(x, v, t, self.params)
 
-    def energy(self, x):
+    def energy(self, x, ctx=None):
         if self.energy_fn is None:
-            return jnp.zeros((), x.dtype)
+            return None
         return self.energy_fn(x, self.params)
 
 
@@ -132,11 +135,6 @@ class Aging(Effect):
     name: str = struct.static_field(default="age")
 
     label = "aging"
-    updates_attrs = True
-    has_force = False
-
-    def force(self, x, v, t):
-        return jnp.zeros_like(x)
 
     def update_attrs(self, attrs, dt):
         attrs = dict(attrs)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import struct, validate
-from .effects import Effect
+from .effects import Effect, Linearization
 from .springs import spring_pair_diag, spring_pair_energy, spring_pair_forces, spring_pair_jvp
 
 __all__ = ["LatticeSprings", "STRUCTURAL", "SHEAR", "BENDING"]
@@ -162,7 +162,7 @@ class LatticeSprings(Effect):
             out = out.at[p].add(f).at[q].add(sign_q * f)
         return out.reshape(-1, 3)
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         X, V = self._grid(x), self._grid(v)
         fams = []
         for k, off in enumerate(self.offsets):
@@ -170,7 +170,7 @@ class LatticeSprings(Effect):
             fams.append(spring_pair_forces(X[q] - X[p], V[q] - V[p], self.ks[k], self.kd[k], self.rest[k]))
         return self._scatter(fams, -1.0)
 
-    def energy(self, x):
+    def energy(self, x, ctx=None):
         X = self._grid(x)
         e = 0.0
         for k, off in enumerate(self.offsets):
@@ -178,19 +178,21 @@ class LatticeSprings(Effect):
             e = e + jnp.sum(spring_pair_energy(X[q] - X[p], self.ks[k], self.rest[k]))
         return e
 
-    def force_jvp(self, x, v, t, dx, dv):
-        X, V, DX, DV = (self._grid(a) for a in (x, v, dx, dv))
-        fams = []
-        for k, off in enumerate(self.offsets):
-            p, q = _slices(self.shape, off)
-            fams.append(spring_pair_jvp(X[q] - X[p], V[q] - V[p], self.ks[k], self.kd[k], self.rest[k],
-                                        DX[q] - DX[p], DV[q] - DV[p], self.project))
-        return self._scatter(fams, -1.0)
+    def linearize(self, x, v, t, ctx=None):
+        """Projected (``project=True``) stiffness and damping of every family at (x, v)."""
+        X, V = self._grid(x), self._grid(v)
+        sl = [_slices(self.shape, off) for off in self.offsets]
+        D = [X[q] - X[p] for p, q in sl]
+        DVel = [V[q] - V[p] for p, q in sl]
 
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        X = self._grid(x)
-        fams = []
-        for k, off in enumerate(self.offsets):
-            p, q = _slices(self.shape, off)
-            fams.append(spring_pair_diag(X[q] - X[p], self.ks[k], self.kd[k], self.rest[k], dt))
-        return self._scatter(fams, 1.0)
+        def jvp(dx, dv):
+            DX, DV = self._grid(dx), self._grid(dv)
+            fams = [spring_pair_jvp(D[k], DVel[k], self.ks[k], self.kd[k], self.rest[k],
+                                    DX[q] - DX[p], DV[q] - DV[p], self.project) for k, (p, q) in enumerate(sl)]
+            return self._scatter(fams, -1.0)
+
+        def diagonal(dt):
+            fams = [spring_pair_diag(D[k], self.ks[k], self.kd[k], self.rest[k], dt) for k in range(len(sl))]
+            return self._scatter(fams, 1.0)
+
+        return Linearization(jvp, diagonal)

@@ -23,7 +23,7 @@ import numpy as np
 from . import integrators as _integrators
 from . import struct, validate
 from .contact import PenaltyContact, project_contacts
-from .effects import Effect
+from .effects import Context, Effect, SumLinearization
 
 __all__ = ["Scene", "ParticleState"]
 
@@ -42,13 +42,6 @@ class ParticleState:
     v: jnp.ndarray
     t: jnp.ndarray
     attrs: Dict[str, jnp.ndarray] = struct.field(default_factory=dict)
-
-
-def _call(effect, method, *args, mass=None):
-    fn = getattr(effect, method)
-    if effect.needs_mass:
-        return fn(*args, mass=mass)
-    return fn(*args)
 
 
 @struct.dataclass
@@ -175,50 +168,52 @@ class Scene:
         return ParticleState(x=x, v=v, t=jnp.asarray(t, dt_), attrs=attrs)
 
     # ------------------------------------------------------------- mechanics
-    def _force_effects(self):
-        return [e for e in self.effects if e.has_force]
-
-    def _active_mass(self):
-        return self.mass * self.free
+    def context(self) -> Context:
+        """The :class:`~jaxpba.effects.Context` every effect is called with: masses of the
+        free particles (0 where pinned) and the free mask."""
+        return Context(mass=self.mass * self.free, free=self.free)
 
     def force(self, x, v, t):
         """(N, 3) total force [N] of all effects."""
+        ctx = self.context()
         f = jnp.zeros_like(x)
-        m = self._active_mass()
-        for e in self._force_effects():
-            f = f + _call(e, "force", x, v, t, mass=m).astype(x.dtype)
+        for e in self.effects:
+            fe = e.force(x, v, t, ctx)
+            if fe is not None:
+                f = f + fe.astype(x.dtype)
         return f
 
     def acceleration(self, x, v, t):
         """(N, 3) acceleration [m/s^2]; 0 for pinned particles."""
         return self.force(x, v, t) * self.inv_mass[:, None].astype(x.dtype)
 
+    def linearize(self, x, v, t) -> SumLinearization:
+        """The scene's force linearised at (x, v, t): the sum of its effects'
+        linearisations (``jvp(dx, dv)``, ``diagonal(dt)``; see :mod:`jaxpba.effects`)."""
+        ctx = self.context()
+        return SumLinearization([e.linearize(x, v, t, ctx) for e in self.effects])
+
     def force_jvp(self, x, v, t, dx, dv):
         """(N, 3) linearised force change (projected per effect where it provides that)."""
-        df = jnp.zeros_like(x)
-        m = self._active_mass()
-        for e in self._force_effects():
-            df = df + _call(e, "force_jvp", x, v, t, dx, dv, mass=m).astype(x.dtype)
-        return df
+        return self.linearize(x, v, t).jvp(dx, dv)
 
     def force_jacobian_diagonal(self, x, v, t, dt):
         """(N, 3) diagonal of ``-(dt^2 df/dx + dt df/dv)`` where effects know it, else None."""
-        out = None
-        for e in self._force_effects():
-            d = e.force_jacobian_diagonal(x, v, t, dt)
-            if d is not None:
-                out = d if out is None else out + d
-        return out
+        return self.linearize(x, v, t).diagonal(dt)
 
     def energies(self, x) -> Dict[str, jnp.ndarray]:
-        """Potential energy [J] of each conservative effect, keyed by its label."""
+        """Potential energy [J] of each effect that has one, keyed by its label."""
         out: Dict[str, jnp.ndarray] = {}
-        m = self._active_mass()
+        ctx = self.context()
         for e in self.effects:
-            if getattr(e, "conservative", False) or e.label == "contact":
-                val = _call(e, "energy", x, mass=m)
+            val = e.energy(x, ctx)
+            if val is not None:
                 out[e.label] = out.get(e.label, 0.0) + val
         return out
+
+    def potential_energy(self, x):
+        """() total potential energy [J] of the effects that have one."""
+        return sum(self.energies(x).values(), jnp.zeros((), x.dtype))
 
     def energy_report(self, state) -> Dict[str, jnp.ndarray]:
         """Kinetic, each potential, potential and total energy [J]; linear and angular
@@ -237,6 +232,5 @@ class Scene:
             x, v = project_contacts(c, x, v, self.free)
         attrs = state.attrs
         for e in self.effects:
-            if e.updates_attrs:
-                attrs = e.update_attrs(attrs, dt)
+            attrs = e.update_attrs(attrs, dt)
         return ParticleState(x=x, v=v, t=state.t + dt, attrs=attrs)

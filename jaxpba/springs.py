@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import struct, validate
-from .effects import Effect
+from .effects import Effect, Linearization
 
 __all__ = ["safe_norm", "spring_law", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
 
@@ -172,20 +172,26 @@ class Springs(Effect):
         validate.check_indices("springs", np.stack([np.asarray(self.i), np.asarray(self.j)], 1),
                                num_particles, distinct_rows=True)
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         return spring_forces(x, v, self.i, self.j, self.ks, self.kd, self.rest)
 
-    def energy(self, x):
+    def energy(self, x, ctx=None):
         return spring_energy(x, self.i, self.j, self.ks, self.rest)
 
-    def force_jvp(self, x, v, t, dx, dv):
-        df = spring_pair_jvp(x[self.j] - x[self.i], v[self.j] - v[self.i], self.ks, self.kd, self.rest,
-                             dx[self.j] - dx[self.i], dv[self.j] - dv[self.i], self.project)
-        return jnp.zeros_like(x).at[self.i].add(df).at[self.j].add(-df)
+    def linearize(self, x, v, t, ctx=None):
+        """Projected (``project=True``) spring stiffness and damping at (x, v)."""
+        i, j = self.i, self.j
+        d, dvel = x[j] - x[i], v[j] - v[i]
 
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        dg = spring_pair_diag(x[self.j] - x[self.i], self.ks, self.kd, self.rest, dt)
-        return jnp.zeros_like(x).at[self.i].add(dg).at[self.j].add(dg)
+        def jvp(dx, dv):
+            df = spring_pair_jvp(d, dvel, self.ks, self.kd, self.rest, dx[j] - dx[i], dv[j] - dv[i], self.project)
+            return jnp.zeros_like(x).at[i].add(df).at[j].add(-df)
+
+        def diagonal(dt):
+            dg = spring_pair_diag(d, self.ks, self.kd, self.rest, dt)
+            return jnp.zeros_like(x).at[i].add(dg).at[j].add(dg)
+
+        return Linearization(jvp, diagonal)
 
 
 @struct.dataclass
@@ -226,21 +232,27 @@ class Anchors(Effect):
         if not validate.is_tracer(self.index):
             validate.check_indices("anchors.index", self.index, num_particles)
 
-    def force(self, x, v, t):
-        k = jnp.broadcast_to(self.k, self.index.shape)[:, None]
-        c = jnp.broadcast_to(self.c, self.index.shape)[:, None]
+    def _kc(self, dtype):
+        k = jnp.broadcast_to(self.k, self.index.shape)[:, None].astype(dtype)
+        c = jnp.broadcast_to(self.c, self.index.shape)[:, None].astype(dtype)
+        return k, c
+
+    def force(self, x, v, t, ctx=None):
+        k, c = self._kc(x.dtype)
         f = -k * (x[self.index] - self.point) - c * v[self.index]
         return jnp.zeros_like(x).at[self.index].add(f)
 
-    def energy(self, x):
+    def energy(self, x, ctx=None):
         return 0.5 * jnp.sum(self.k * jnp.sum((x[self.index] - self.point) ** 2, -1))
 
-    def force_jvp(self, x, v, t, dx, dv):
-        k = jnp.broadcast_to(self.k, self.index.shape)[:, None]
-        c = jnp.broadcast_to(self.c, self.index.shape)[:, None]
-        return jnp.zeros_like(x).at[self.index].add(-k * dx[self.index] - c * dv[self.index])
+    def linearize(self, x, v, t, ctx=None):
+        k, c = self._kc(x.dtype)
+        idx = self.index
 
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        k = jnp.broadcast_to(self.k, self.index.shape)[:, None]
-        c = jnp.broadcast_to(self.c, self.index.shape)[:, None]
-        return jnp.zeros_like(x).at[self.index].add(jnp.broadcast_to(dt * dt * k + dt * c, (self.index.shape[0], 3)))
+        def jvp(dx, dv):
+            return jnp.zeros_like(x).at[idx].add(-k * dx[idx] - c * dv[idx])
+
+        def diagonal(dt):
+            return jnp.zeros_like(x).at[idx].add(jnp.broadcast_to(dt * dt * k + dt * c, (idx.shape[0], 3)))
+
+        return Linearization(jvp, diagonal)

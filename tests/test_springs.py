@@ -72,7 +72,7 @@ def test_projected_jacobian_equals_exact_when_stretched():
     x, dx = jnp.asarray(x), jnp.asarray(np.random.default_rng(3).normal(size=x.shape))
     z = jnp.zeros_like(x)
     exact = jax.jvp(lambda xx: sp.force(xx, z, 0.0), (x,), (dx,))[1]
-    proj = sp.force_jvp(x, z, 0.0, dx, z)
+    proj = sp.linearize(x, z, 0.0).jvp(dx, z)
     np.testing.assert_allclose(np.asarray(proj), np.asarray(exact), rtol=1e-10, atol=1e-12)
 
 
@@ -82,7 +82,8 @@ def test_projected_stiffness_is_negative_semidefinite_when_compressed():
     sp = jp.Springs.create(np.stack([i, j], 1), rest=rest, ks=ks, dtype=jnp.float64)
     x = jnp.asarray(x)
     z = jnp.zeros_like(x)
-    J = jax.jacfwd(lambda xx: sp.force_jvp(x, z, 0.0, xx, z))(z).reshape(x.size, x.size)
+    lin = sp.linearize(x, z, 0.0)
+    J = jax.jacfwd(lambda xx: lin.jvp(xx, z))(z).reshape(x.size, x.size)
     assert np.linalg.eigvalsh(np.asarray(J)).max() < 1e-9
     Jex = jax.jacfwd(lambda xx: sp.force(xx, z, 0.0))(x).reshape(x.size, x.size)
     assert np.linalg.eigvalsh(np.asarray(Jex)).max() > 1e-3

@@ -1,9 +1,9 @@
 """FEM as scene effects: the mesh vertices are the scene's particles.
 
-* :class:`Elastic`: hyperelastic energy of a mesh (force = -grad E by autodiff),
-  ``force_jvp`` = ``-K dx`` with the per-element (optionally PSD-projected) stiffness,
-  a Jacobi diagonal, and :meth:`Elastic.linearize` (the stiffness built once, applied
-  many times) used by :class:`jaxpba.fem.FEMImplicitEuler`.
+* :class:`Elastic`: hyperelastic energy of a mesh (force = -grad E by autodiff), and
+  :meth:`Elastic.linearize`: ``df = -K dx`` with the per-element (optionally
+  PSD-projected) stiffness built once and applied in every CG product, with its
+  Jacobi diagonal.
 * :class:`RayleighDamping`: ``f = -D v`` with ``D = alpha M + beta K(x)``.
 
 2D (triangle) meshes act on the x-y coordinates of (N, 3) scene positions; their
@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from .. import struct, validate
 from ..effects import Effect
+from ..effects import Linearization as _Linearization
 from . import energy as _energy
 from . import stiffness as _stiff
 from .materials import Material
@@ -34,30 +35,31 @@ def _pad(f, x):
 
 
 @struct.dataclass
-class Linearization:
-    """A force linearisation at a point: ``df = -K dx - C dv`` with ``K`` a
-    :class:`~jaxpba.fem.stiffness.Stiffness` (or None) and ``C = c_mass * diag(m) + c_k K``."""
+class Linearization(_Linearization):
+    """A force linearisation at positions x: ``df = -K (k_dx dx + k_dv dv) - m_dv M dv``
+    with ``K`` a :class:`~jaxpba.fem.stiffness.Stiffness` and ``M = diag(mass)``."""
 
     K: Any
+    x: Any                    # (N, 3) positions it was taken at (sets the output's shape)
     mass: Any = None          # (N,) for the alpha M term of damping, else None
     k_dx: Any = 1.0           # coefficient of K dx in -df
     k_dv: Any = 0.0           # coefficient of K dv in -df
     m_dv: Any = 0.0           # coefficient of M dv in -df
 
-    def jvp(self, x, dx, dv):
+    def jvp(self, dx, dv):
         """The linearised force change (N, 3) for position/velocity changes (N, 3)."""
         d = self.K.dim
         w = self.k_dx * dx[:, :d] + self.k_dv * dv[:, :d]
-        out = -_pad(self.K.matvec(w), x)
+        out = -_pad(self.K.matvec(w), self.x)
         if self.mass is not None:
-            out = out - self.m_dv * self.mass[:, None].astype(x.dtype) * dv
+            out = out - self.m_dv * self.mass[:, None].astype(self.x.dtype) * dv
         return out
 
-    def diagonal(self, x, dt):
+    def diagonal(self, dt):
         """Diagonal of ``-(dt^2 df/dx + dt df/dv)`` (N, 3)."""
-        out = _pad((dt * dt * self.k_dx + dt * self.k_dv) * self.K.diagonal(), x)
+        out = _pad((dt * dt * self.k_dx + dt * self.k_dv) * self.K.diagonal(), self.x)
         if self.mass is not None:
-            out = out + dt * self.m_dv * self.mass[:, None].astype(x.dtype)
+            out = out + dt * self.m_dv * self.mass[:, None].astype(self.x.dtype)
         return out
 
 
@@ -70,7 +72,7 @@ class Elastic(Effect):
       material: :class:`~jaxpba.fem.Material` (E, nu, rho traced; () or (E,) each).
       Fp_inv: optional (E, d, d) inverse plastic deformation (``Fe = F Fp^-1``);
         updated by :class:`~jaxpba.fem.PlasticScene`.
-      projected: (static) ``force_jvp``/``linearize`` use per-element Hessians with
+      projected: (static) ``linearize`` uses per-element Hessians with
         eigenvalues clamped at 0 (K PSD, Newton matrix SPD); False: exact Hessian.
     """
 
@@ -95,11 +97,11 @@ class Elastic(Effect):
             validate.check_shape("elastic.Fp_inv", Fp_inv, (mesh.num_elements, mesh.dim, mesh.dim))
         return cls(mesh=mesh, material=material, Fp_inv=Fp_inv, projected=projected)
 
-    def energy(self, x, **kw):
+    def energy(self, x, ctx=None):
         """Elastic energy [J] at (N, 3) (or (N, d)) positions."""
         return _energy.energy(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv).astype(x.dtype)
 
-    def force(self, x, v, t, **kw):
+    def force(self, x, v=None, t=None, ctx=None):
         """(N, 3) elastic forces -dE/dx [N] (autodiff)."""
         return _pad(_energy.forces(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv), x)
 
@@ -108,18 +110,10 @@ class Elastic(Effect):
         p = self.projected if project is None else project
         return _stiff.stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p)
 
-    def force_jvp(self, x, v, t, dx, dv, **kw):
-        d = self.mesh.dim
-        if self.projected:
-            return -_pad(self.stiffness(x).matvec(dx[:, :d]), x)
-        return -_pad(_stiff.hessian_vector_product(self.mesh, self.material, x[:, :d], dx[:, :d], self.Fp_inv), x)
-
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        return _pad(dt * dt * self.stiffness(x).diagonal(), x)
-
-    def linearize(self, x, v, t) -> Linearization:
-        """The stiffness at x, built once: ``jvp(x, dx, dv) = -K dx``."""
-        return Linearization(K=self.stiffness(x))
+    def linearize(self, x, v, t, ctx=None) -> Linearization:
+        """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
+        ``projected=False``, then the exact per-element Hessians)."""
+        return Linearization(K=self.stiffness(x), x=x)
 
     def validate(self, num_particles: int) -> None:
         if self.mesh.num_vertices != num_particles:
@@ -138,7 +132,7 @@ class RayleighDamping(Effect):
       mass: (N,) lumped masses [kg] (``jaxpba.fem.lumped_mass``); M = diag(mass).
       alpha: mass-proportional coefficient [1/s]; beta: stiffness-proportional [s].
 
-    ``force_jvp`` linearises with K frozen at x: ``-(alpha M + beta K) dv`` (the
+    ``linearize`` freezes K at x: ``df = -(alpha M + beta K) dv`` (the
     ``dK/dx v`` term is dropped, the usual choice, keeping the Newton matrix SPD).
     """
 
@@ -161,19 +155,12 @@ class RayleighDamping(Effect):
         d = self.elastic.mesh.dim
         return _pad(self.elastic.stiffness(x).matvec(w[:, :d]), x)
 
-    def force(self, x, v, t, **kw):
+    def force(self, x, v, t=None, ctx=None):
         a, b = self.alpha.astype(x.dtype), self.beta.astype(x.dtype)
         return -(a * self.mass[:, None].astype(x.dtype) * v + b * self._Kv(x, v))
 
-    def force_jvp(self, x, v, t, dx, dv, **kw):
-        return self.force(x, dv, t)
-
-    def force_jacobian_diagonal(self, x, v, t, dt):
-        a, b = self.alpha.astype(x.dtype), self.beta.astype(x.dtype)
-        return dt * (a * self.mass[:, None].astype(x.dtype) + b * _pad(self.elastic.stiffness(x).diagonal(), x))
-
-    def linearize(self, x, v, t) -> Linearization:
-        return Linearization(K=self.elastic.stiffness(x), mass=self.mass, k_dx=0.0,
+    def linearize(self, x, v, t, ctx=None) -> Linearization:
+        return Linearization(K=self.elastic.stiffness(x), x=x, mass=self.mass, k_dx=0.0,
                              k_dv=self.beta.astype(x.dtype), m_dv=self.alpha.astype(x.dtype))
 
     def validate(self, num_particles: int) -> None:

@@ -5,11 +5,10 @@ Solves for the end-of-step velocity ``v1`` (and ``x1 = x0 + dt v1``)::
     r(v1) = M (v1 - v0) - dt f(x0 + dt v1, v1, t + dt) = 0
 
 Newton's matrix is ``A = M - dt^2 df/dx - dt df/dv``, never formed. Each Newton
-iteration linearises every effect once: effects with ``linearize(x, v, t)`` (FEM's
-elastic energy and Rayleigh damping: per-element projected Hessians built once) return
-an object with ``jvp(x, dx, dv)`` and ``diagonal(x, dt)``; the others are applied through
-their ``force_jvp`` (definiteness-projected where the effect provides that, so A is
-symmetric positive definite) and ``force_jacobian_diagonal``. Preconditioned CG
+iteration linearises every effect once (``system.linearize``: FEM's per-element
+projected Hessians are built once there; springs give their projected stiffness, so A
+is symmetric positive definite) and applies the linearisation's ``jvp`` in every CG
+product, with its ``diagonal`` as a Jacobi preconditioner. Preconditioned CG
 (Jacobi) solves each Newton system; a backtracking line search on ``|r|`` guards the
 step. Damping is implicit too. Pinned particles (``free == 0``) keep their velocity.
 
@@ -35,37 +34,13 @@ def _dot(a, b):
     return jnp.sum(a * b)
 
 
-def _kw(e, mass):
-    return {"mass": mass} if getattr(e, "needs_mass", False) else {}
-
-
 def _linear_system(system, x0, v, v0, t1, dt, M, free):
     """(A, P^-1): Newton matrix and Jacobi preconditioner at velocity guess v."""
     x = x0 + dt * v
-    effects = getattr(system, "effects", None)
-    if effects is None:  # a system without effect list: its own linearisation
-        def jvp(dx, dv):
-            return system.force_jvp(x, v, t1, dx, dv)
-        d = system.force_jacobian_diagonal(x, v, t1, dt)
-        diag = M if d is None else M + d
-    else:
-        effects = [e for e in effects if getattr(e, "has_force", True)]
-        m_active = (system.mass * system.free).astype(x0.dtype)
-        lins = [e.linearize(x, v, t1) if hasattr(e, "linearize") else None for e in effects]
-        diag = M
-        for e, lin in zip(effects, lins):
-            dg = lin.diagonal(x, dt) if lin is not None else e.force_jacobian_diagonal(x, v, t1, dt)
-            if dg is not None:
-                diag = diag + dg
-
-        def jvp(dx, dv):
-            df = jnp.zeros_like(x)
-            for e, lin in zip(effects, lins):
-                if lin is not None:
-                    df = df + lin.jvp(x, dx, dv)
-                else:
-                    df = df + e.force_jvp(x, v, t1, dx, dv, **_kw(e, m_active)).astype(x.dtype)
-            return df
+    lin = system.linearize(x, v, t1)       # every effect linearised once per Newton iteration
+    jvp = lin.jvp
+    d = lin.diagonal(dt)
+    diag = M if d is None else M + d
 
     def A(w):
         wf = free * w

@@ -91,11 +91,11 @@ class _HeldForce(Effect):
     f: jnp.ndarray
     label = "coupling"
 
-    def force(self, x, v, t):
+    def force(self, x, v, t, ctx=None):
         return self.f.astype(x.dtype)
 
-    def force_jvp(self, x, v, t, dx, dv):
-        return jnp.zeros_like(x)
+    def linearize(self, x, v, t, ctx=None):
+        return None                       # held constant over the step
 
 
 @struct.dataclass
