@@ -20,6 +20,7 @@ and a :class:`RigidScene` with :class:`CouplingSprings`.
 from . import quat
 from .body import RigidBody, box, box_mesh, capsule, custom, cylinder, from_mesh, sphere, sphere_mesh
 from .contact import ImpulseContact, PenaltyContact, Plane, SphereCollider
+from .body_contact import BodyContact, SmoothBodyContact
 from .effects import Damping, ForceTorque, Gravity, PointForce, PointSprings
 from .integrators import INTEGRATORS
 from .mixed import CouplingSprings, MixedScene, MixedState
@@ -30,7 +31,7 @@ from .state import Kinematics, RigidState
 
 __all__ = [
     "quat", "RigidBody", "box", "sphere", "capsule", "cylinder", "from_mesh", "custom", "box_mesh",
-    "sphere_mesh", "ImpulseContact", "PenaltyContact", "Plane", "SphereCollider", "Damping",
+    "sphere_mesh", "BodyContact", "SmoothBodyContact", "ImpulseContact", "PenaltyContact", "Plane", "SphereCollider", "Damping",
     "ForceTorque", "Gravity", "PointForce", "PointSprings", "INTEGRATORS", "MassProperties",
     "box_properties", "capsule_properties", "check_mesh", "cylinder_properties",
     "mesh_mass_properties", "principal_axes", "rotate_inertia", "sphere_properties",

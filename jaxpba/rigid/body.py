@@ -8,12 +8,14 @@ with its radius, a capsule two, a box or a convex mesh its vertices with radius 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
 from .. import struct
 from .. import validate as V
+from . import collide as _C
 from . import mass as M
 
 __all__ = ["RigidBody", "box", "sphere", "cylinder", "capsule", "from_mesh", "custom",
@@ -31,6 +33,8 @@ class RigidBody:
       radius: () contact radius swept around every point, m.
       com: (3,) where the centre of mass sits in the coordinates the body was built in
         (a mesh's frame); place the body at ``x = com`` to reproduce the input pose.
+      shape: static convex collision shape for body-body contact
+        (:mod:`jaxpba.rigid.collide`; None: the hull of the contact points).
     """
 
     mass: jnp.ndarray
@@ -38,6 +42,7 @@ class RigidBody:
     points: jnp.ndarray
     radius: jnp.ndarray
     com: jnp.ndarray
+    shape: Any = struct.static_field(default=None)
 
 
 def _f(x):
@@ -57,21 +62,23 @@ def box(size, *, density=None, mass=None) -> RigidBody:
     p = M.box_properties(size, density=density, mass=mass)
     h = 0.5 * np.asarray(size, dtype=np.float64)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
-    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(corners), radius=_f(0.0), com=p.com)
+    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(corners), radius=_f(0.0), com=p.com,
+                     shape=_C.box_shape(size))
 
 
 def sphere(radius, *, density=None, mass=None) -> RigidBody:
     """Solid sphere; contact: its centre swept by ``radius``."""
     p = M.sphere_properties(radius, density=density, mass=mass)
     return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(np.zeros((1, 3))),
-                     radius=_f(radius), com=p.com)
+                     radius=_f(radius), com=p.com, shape=_C.sphere_shape(radius))
 
 
 def capsule(radius, height, *, density=None, mass=None) -> RigidBody:
     """Capsule along z (straight part ``height``); contact: its two end centres swept by ``radius``."""
     p = M.capsule_properties(radius, height, density=density, mass=mass)
     ends = np.array([[0, 0, -0.5 * height], [0, 0, 0.5 * height]], dtype=np.float64)
-    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(ends), radius=_f(radius), com=p.com)
+    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(ends), radius=_f(radius), com=p.com,
+                     shape=_C.capsule_shape(radius, height))
 
 
 def cylinder(radius, height, *, density=None, mass=None, segments: int = 16) -> RigidBody:
@@ -81,7 +88,8 @@ def cylinder(radius, height, *, density=None, mass=None, segments: int = 16) -> 
     ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
     pts = np.concatenate([np.c_[ring, np.full(len(a), -0.5 * height)],
                           np.c_[ring, np.full(len(a), 0.5 * height)]])
-    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(pts), radius=_f(0.0), com=p.com)
+    return RigidBody(mass=p.mass, inertia=p.inertia, points=_f(pts), radius=_f(0.0), com=p.com,
+                     shape=_C.cylinder_shape(radius, height))
 
 
 def from_mesh(vertices, faces, *, density) -> RigidBody:

@@ -40,18 +40,29 @@ def _kick(scene, state, dt, kin):
     f, tau = scene.wrench(state, kin)
     P = state.P + dt * f
     L = state.L + dt * tau
+    push = None
     if scene.contact is not None:
-        P, L = scene.contact.apply(scene, state, kin, P, L, dt)
-    return P, L
+        out = scene.contact.apply(scene, state, kin, P, L, dt)
+        P, L = out[0], out[1]
+        push = out[2] if len(out) > 2 else None      # split-impulse pseudo-velocities (dv, dw)
+    return P, L, push
+
+
+def _cache(push, state):
+    """The contact model's warm start for the next step (body_contact.Push.cache), else the old one."""
+    return getattr(push, "cache", state.contact)
 
 
 def _symplectic_euler(scene, state, dt):
     kin = scene.kinematics(state)
-    P, L = _kick(scene, state, dt, kin)
+    P, L, push = _kick(scene, state, dt, kin)
     omega = _mv(kin.inv_inertia, L)
-    x = state.x + dt * P / scene.mass[:, None]
+    v = P / scene.mass[:, None]
+    if push is not None:
+        v, omega = v + push[0], omega + push[1]
+    x = state.x + dt * v
     q = quat.normalize(quat.multiply(quat.exp(dt * omega), state.q))
-    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt, contact=_cache(push, state))
 
 
 def _skew(w):
@@ -109,12 +120,17 @@ def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTO
 
 def _stable(scene, state, dt):
     kin = scene.kinematics(state)
-    P, L = _kick(scene, state, dt, kin)
-    x = state.x + dt * P / scene.mass[:, None]
+    P, L, push = _kick(scene, state, dt, kin)
+    v = P / scene.mass[:, None]
+    q0 = state.q
+    if push is not None:
+        v = v + push[0]
+        q0 = quat.normalize(quat.multiply(quat.exp(dt * push[1]), q0))
+    x = state.x + dt * v
     Lb = _mv(jnp.swapaxes(kin.R, -1, -2), L)
     wm = free_rotation_midpoint(scene.inertia, scene.inv_inertia_body, Lb, dt)
-    q = quat.normalize(quat.multiply(state.q, quat.cayley(dt * wm)))
-    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+    q = quat.normalize(quat.multiply(q0, quat.cayley(dt * wm)))
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt, contact=_cache(push, state))
 
 
 def _explicit(scene, state, dt):
@@ -127,12 +143,15 @@ def _explicit(scene, state, dt):
     P = state.P + dt * f
     if scene.contact is not None:
         L = _mv(kin.R, _mv(scene.inertia, wb))
-        P, L = scene.contact.apply(scene, state, kin, P, L, dt)
+        out = scene.contact.apply(scene, state, kin, P, L, dt)
+        P, L = out[0], out[1]
+        cache = _cache(out[2] if len(out) > 2 else None, state)
         wb = _mv(scene.inv_inertia_body, _mv(Rt, L))
     x = state.x + dt * P / scene.mass[:, None]
     q = quat.normalize(quat.multiply(state.q, quat.exp(dt * wb)))
     L = quat.rotate(q, _mv(scene.inertia, wb))
-    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt,
+                      contact=cache if scene.contact is not None else state.contact)
 
 
 def _deriv(scene, s):
@@ -149,7 +168,7 @@ def _rk4(scene, state, dt):
 
     def at(s, k, h):
         q = quat.normalize(s.q + h * k[1])
-        return RigidState(x=s.x + h * k[0], q=q, P=s.P + h * k[2], L=s.L + h * k[3], t=s.t + h)
+        return RigidState(x=s.x + h * k[0], q=q, P=s.P + h * k[2], L=s.L + h * k[3], t=s.t + h, contact=s.contact)
 
     k1 = _deriv(scene, state)
     k2 = _deriv(scene, at(state, k1, 0.5 * dt))

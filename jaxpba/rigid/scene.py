@@ -192,7 +192,8 @@ class RigidScene:
             if omega is not None:
                 st = RigidState(x=x, q=q, P=P, L=L, t=jnp.asarray(t, dt_))
                 L = jnp.einsum("bij,bj->bi", self.world_inertia(st), jnp.asarray(omega, dt_))
-        return RigidState(x=x, q=q, P=P, L=jnp.asarray(L, dt_), t=jnp.asarray(t, dt_))
+        cache = self.contact.initial_cache(self) if hasattr(self.contact, "initial_cache") else None
+        return RigidState(x=x, q=q, P=P, L=jnp.asarray(L, dt_), t=jnp.asarray(t, dt_), contact=cache)
 
 
 def _check_colliders(name, colliders):
@@ -256,10 +257,10 @@ def make_scene(bodies: Sequence[RigidBody], *, effects: Sequence = (), contact: 
             e.check(len(bodies))
         _check_colliders(f"effects[{k}].colliders", getattr(e, "colliders", ()))
     if contact is not None:
-        if not isinstance(contact, ImpulseContact):
-            raise ValueError(f"contact: expected ImpulseContact, got {type(contact).__name__}")
-        contact.check()
-        if not contact.colliders:
+        if not callable(getattr(contact, "apply", None)):   # ImpulseContact or body_contact.BodyContact
+            raise ValueError(f"contact: expected ImpulseContact or BodyContact, got {type(contact).__name__}")
+        contact.check(len(bodies))
+        if not contact.colliders and isinstance(contact, ImpulseContact):
             raise ValueError("contact.colliders: no colliders given")
         _check_colliders("contact.colliders", contact.colliders)
         if integrator == "rk4":

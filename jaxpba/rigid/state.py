@@ -8,7 +8,7 @@ points p = x + R r0 and their velocities v + omega x (R r0).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
@@ -27,6 +27,7 @@ class RigidState:
     P: jnp.ndarray
     L: jnp.ndarray
     t: jnp.ndarray
+    contact: Any = None     # the contact model's warm start (BodyContact: a ContactCache), or None
 
 
 class Kinematics(NamedTuple):

@@ -1,0 +1,483 @@
+"""Body-body (and body-ground) contact: one sequential-impulse solver for all contacts.
+
+Contacts are the sphere-swept contact points of every body (``scene.points``,
+``scene.radius``) tested against the static colliders (``jp.Plane``, ``jp.Sphere``) and,
+for each candidate pair of the broad phase (:mod:`jaxpba.rigid.broadphase`), against the
+other body's convex shape (:mod:`jaxpba.rigid.collide`), both ways. Points closer than
+``margin`` become contacts (speculative: a separated point may approach by at most
+gap/dt in one step), compacted into ``contact_capacity`` slots.
+
+:class:`BodyContact` (non-smooth; set as ``RigidScene.contact``) solves, after the force
+kick, non-penetration, Newton restitution (above ``bounce_speed``) and Coulomb friction
+(disk cone) with projected Gauss-Seidel in its parallel form: every iteration updates all
+contacts at once with accumulated clamping, and a body touched by n contacts is split
+into n parts of mass M/n (mass splitting; Tonge et al. 2012), which converges to the
+same solution as sequential sweeps without depending on an order, in ``iterations``
+vectorised passes. Penetration is removed by *split impulses*: a second, position-only
+solve gives pseudo-velocities that close a fraction ``correction`` of the depth beyond
+``slop`` per step, at most ``recovery_speed``, and move the pose in the drift without
+entering the momenta, so resolving penetration adds no energy (a body started inside
+another or inside the ground slides out to rest on its surface).
+
+:class:`SmoothBodyContact` (an effect, every integrator) is the differentiable mode: a
+penalty force continuously differentiable in the state, with Hunt-Crossley damping
+proportional to the penetration (so the force rises from zero at first touch without a
+switch), and regularised Coulomb friction.
+
+Overflow of the broad phase or of the contact slots is counted in
+:meth:`BodyContact.report` and warned about at run time with ``check=True``.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import struct
+from .. import validate as V
+from . import collide
+from .broadphase import Pairs, sweep_pairs
+from .state import Kinematics
+
+__all__ = ["BodyContact", "SmoothBodyContact", "Contacts", "ContactCache", "Push", "find_contacts"]
+
+
+class Contacts(NamedTuple):
+    """Active contacts (C slots). a (C,) int32 body pushed along n; b (C,) int32 the
+    other body (B: static collider); n (C, 3) unit normal from b towards a; ra, rb (C, 3)
+    contact point minus each body's centre [m]; gap (C,) [m] (< 0 penetrating); valid (C,)
+    bool; key (C,) int32 identity of the contact across steps (body, other body or
+    collider, point index; invalid slots: int32 max); pairs: the broad phase's
+    :class:`Pairs`; count () int32 contacts found; overflow () int32 pairs or contacts
+    possibly missed (0: none)."""
+
+    a: jnp.ndarray
+    b: jnp.ndarray
+    n: jnp.ndarray
+    ra: jnp.ndarray
+    rb: jnp.ndarray
+    gap: jnp.ndarray
+    valid: jnp.ndarray
+    key: jnp.ndarray
+    pairs: Pairs
+    count: jnp.ndarray
+    overflow: jnp.ndarray
+
+
+_NOKEY = np.iinfo(np.int32).max
+
+
+class ContactCache(NamedTuple):
+    """Warm start carried in ``RigidState.contact``: key (C,) int32 sorted contact keys
+    (see :class:`Contacts`), impulse (C, 3) world impulse of each contact in the last step
+    [N s]."""
+
+    key: jnp.ndarray
+    impulse: jnp.ndarray
+
+
+class Push(NamedTuple):
+    """What :meth:`BodyContact.apply` returns besides the momenta: dv, dw (B, 3) the
+    split-impulse pseudo-velocities (drift only) and the next step's warm start."""
+
+    dv: jnp.ndarray
+    dw: jnp.ndarray
+    cache: ContactCache
+
+
+def _default_ground():
+    from ..geometry import Plane
+    return (Plane.create(),)
+
+
+def _check_common(self, name):
+    for fld in ("friction", "margin"):
+        V.check_nonnegative(f"{name}.{fld}", getattr(self, fld))
+    for fld in ("pair_capacity", "contact_capacity", "window"):
+        if int(getattr(self, fld)) < 1:
+            raise ValueError(f"{name}.{fld}: must be >= 1, got {getattr(self, fld)}")
+
+
+def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
+    """Candidate contacts (see :class:`Contacts`) of ``model`` (a BodyContact or
+    SmoothBodyContact) at the pose in ``state`` / ``kin``."""
+    B = scene.num_bodies
+    dtype = state.x.dtype
+    r = _mv(kin.R[:, None], scene.points.astype(dtype))     # (B, K, 3)
+    pw = state.x[:, None, :] + r
+    K = r.shape[1]
+    rad = scene.radius.astype(dtype)
+    pmask = scene.point_mask > 0
+    parts = []
+    NC = len(model.colliders)
+    body = jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32)[:, None], (B, K))
+    kidx = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32)[None, :], (B, K))
+    keyf = lambda a, o, k: (a * (B + NC) + o) * K + k
+    for ci, c in enumerate(model.colliders):
+        g, n = c.distance(pw.reshape(B * K, 3))
+        g, n = g.reshape(B, K) - rad[:, None], n.reshape(B, K, 3).astype(dtype)
+        ra = r - rad[:, None, None] * n
+        parts.append((body.reshape(-1), jnp.full((B * K,), B, jnp.int32), n.reshape(-1, 3),
+                      ra.reshape(-1, 3), jnp.zeros((B * K, 3), dtype), g.reshape(-1), pmask.reshape(-1),
+                      keyf(body, B + ci, kidx).reshape(-1)))
+    shapes = model.shapes
+    if B >= 2:
+        lo, hi = collide.aabb(shapes, state.x, kin.R, jnp.asarray(model.margin, dtype))
+        pr = sweep_pairs(lo, hi, capacity=int(model.pair_capacity), window=int(model.window))
+        M = pr.i.shape[0]
+        A = jnp.stack([pr.i, pr.j])                        # (2, M): points of A against shape of O
+        O = jnp.stack([pr.j, pr.i])
+        Rt = jnp.swapaxes(kin.R[O], -1, -2)                  # (2, M, 3, 3)
+        pts = pw[A]                                          # (2, M, K, 3)
+        xo = state.x[O][:, :, None, :]
+        local = _mv(Rt[:, :, None], pts - xo)
+        toward = _mv(Rt[:, :, None], state.x[A][:, :, None, :] - pts)
+        idx = jnp.broadcast_to(O[:, :, None], (2, M, K))
+        phi, nl = collide.distance(shapes, idx, local, toward)
+        n = _mv(kin.R[O][:, :, None], nl)
+        gap = phi - rad[A][:, :, None]
+        cp = pts - rad[A][:, :, None, None] * n
+        ra, rb = cp - state.x[A][:, :, None, :], cp - xo
+        ok = pr.valid[None, :, None] & pmask[A]
+        aa = jnp.broadcast_to(A[:, :, None], (2, M, K))
+        kk = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (2, M, K))
+        parts.append((aa.reshape(-1), idx.reshape(-1), n.reshape(-1, 3), ra.reshape(-1, 3), rb.reshape(-1, 3),
+                      gap.reshape(-1), ok.reshape(-1), keyf(aa, idx, kk).reshape(-1)))
+        pair_overflow = pr.overflow
+    else:
+        z = jnp.zeros((1,), jnp.int32)
+        pr = Pairs(z, z, jnp.zeros((1,), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        pair_overflow = pr.overflow
+    cat = [jnp.concatenate(x, 0) for x in zip(*parts)]
+    a, b, n, ra, rb, gap, ok, key = cat
+    active = ok & (gap < jnp.asarray(model.margin, dtype))
+    C = int(model.contact_capacity)
+    count = jnp.sum(active).astype(jnp.int32)
+    (k,) = jax.lax.stop_gradient(jnp.nonzero(active, size=C, fill_value=0))
+    valid = jnp.arange(C) < count
+    pick = lambda x: x[k]
+    overflow = (pair_overflow + jnp.maximum(count - C, 0)).astype(jnp.int32)
+    return Contacts(a=jnp.where(valid, a[k], B), b=jnp.where(valid, b[k], B), n=pick(n), ra=pick(ra),
+                    rb=pick(rb), gap=jnp.where(valid, gap[k], 1.0), valid=valid,
+                    key=jnp.where(valid, key[k], _NOKEY).astype(jnp.int32), pairs=pr, count=count,
+                    overflow=overflow)
+
+
+def _mv(A, x):
+    """Batched 3 x 3 matrix-vector products (..., 3, 3) x (..., 3) as elementwise sums
+    (batched dot_general of tiny matrices is slow on XLA CPU)."""
+    return jnp.sum(A * x[..., None, :], -1)
+
+
+def _tangents(n):
+    a = jnp.where(jnp.abs(n[..., :1]) < 0.9, jnp.asarray([1.0, 0.0, 0.0], n.dtype),
+                  jnp.asarray([0.0, 1.0, 0.0], n.dtype))
+    t1 = jnp.cross(n, a)
+    t1 = t1 / jnp.sqrt(jnp.sum(t1 * t1, axis=-1, keepdims=True))
+    return t1, jnp.cross(n, t1)
+
+
+def _pad(x, value=0.0):
+    return jnp.concatenate([x, jnp.full((1,) + x.shape[1:], value, x.dtype)], 0)
+
+
+def _pgs(ct: Contacts, v, w, minv, Iinv, target, mu, iterations: int, friction: bool, warm=None):
+    """Parallel projected Gauss-Seidel with mass splitting. v, w, minv, Iinv: bodies
+    padded with a static body (index B, zero inverse mass); warm (C, 3): world impulses
+    to start from (applied first). Returns (v, w, J) with J (C, 3) each contact's world
+    impulse."""
+    a, b, n, ra, rb = ct.a, ct.b, ct.n, ct.ra, ct.rb
+    nb = v.shape[0]
+    vf = ct.valid.astype(v.dtype)
+    cnt = jax.ops.segment_sum(vf, a, nb) + jax.ops.segment_sum(vf, b, nb)
+    cnt = jnp.maximum(cnt, 1.0)
+    sa, sb = cnt[a], cnt[b]
+    Ia, Ib = Iinv[a], Iinv[b]
+
+    def eff(d):
+        ca, cb = jnp.cross(ra, d), jnp.cross(rb, d)
+        ka = minv[a] + jnp.sum(ca * _mv(Ia, ca), -1)
+        kb = minv[b] + jnp.sum(cb * _mv(Ib, cb), -1)
+        k = sa * ka + sb * kb
+        return vf / jnp.where(k > 0, k, 1.0)
+
+    kn = eff(n)
+    if friction:
+        t1, t2 = _tangents(n)
+        k1, k2 = eff(t1), eff(t2)
+
+    def apply(v, w, J):
+        F = jax.ops.segment_sum(J, a, nb) - jax.ops.segment_sum(J, b, nb)
+        T = jax.ops.segment_sum(jnp.cross(ra, J), a, nb) - jax.ops.segment_sum(jnp.cross(rb, J), b, nb)
+        return v + minv[:, None] * F, w + _mv(Iinv, T)
+
+    def body(_, c):
+        v, w, ln, lt = c
+        vrel = v[a] + jnp.cross(w[a], ra) - v[b] - jnp.cross(w[b], rb)
+        vn = jnp.sum(vrel * n, -1)
+        ln2 = jnp.maximum(ln + kn * (target - vn), 0.0)
+        J = (ln2 - ln)[:, None] * n
+        if friction:
+            lt2 = lt - jnp.stack([k1 * jnp.sum(vrel * t1, -1), k2 * jnp.sum(vrel * t2, -1)], -1)
+            m2 = jnp.sum(lt2 * lt2, -1)
+            lim = mu * ln2
+            mag = jnp.sqrt(jnp.where(m2 > 0, m2, 1.0))
+            lt2 = jnp.where((m2 > lim * lim)[:, None], lt2 * (lim / mag)[:, None], lt2)
+            d = lt2 - lt
+            J = J + d[:, :1] * t1 + d[:, 1:] * t2
+        else:
+            lt2 = lt
+        v, w = apply(v, w, J)
+        return v, w, ln2, lt2
+
+    C = n.shape[0]
+    ln = jnp.zeros((C,), v.dtype)
+    lt = jnp.zeros((C, 2), v.dtype)
+    if warm is not None:
+        ln = jnp.maximum(jnp.sum(warm * n, -1), 0.0) * vf
+        J0 = ln[:, None] * n
+        if friction:
+            lt = jnp.stack([jnp.sum(warm * t1, -1), jnp.sum(warm * t2, -1)], -1) * vf[:, None]
+            m2 = jnp.sum(lt * lt, -1)
+            lim = mu * ln
+            lt = jnp.where((m2 > lim * lim)[:, None], lt * (lim / jnp.sqrt(jnp.where(m2 > 0, m2, 1.0)))[:, None], lt)
+            J0 = J0 + lt[:, :1] * t1 + lt[:, 1:] * t2
+        v, w = apply(v, w, J0)
+    v, w, ln, lt = jax.lax.fori_loop(0, int(iterations), body, (v, w, ln, lt))
+    J = ln[:, None] * n
+    if friction:
+        J = J + lt[:, :1] * t1 + lt[:, 1:] * t2
+    return v, w, J
+
+
+def _warn_overflow(n):
+    warnings.warn(f"BodyContact: {int(n)} body pairs or contacts did not fit the broad phase "
+                  "(raise pair_capacity / window / contact_capacity); some contacts were missed",
+                  RuntimeWarning, stacklevel=2)
+
+
+def _shapes_from(bodies, dtype):
+    if isinstance(bodies, collide.ShapeSet):
+        return bodies
+    bodies = list(bodies)
+    for k, b in enumerate(bodies):
+        if not hasattr(b, "points"):
+            raise ValueError(f"bodies[{k}]: not a RigidBody ({type(b).__name__})")
+    return collide.ShapeSet.create([collide.shape_of_body(b) for b in bodies], dtype)
+
+
+@struct.dataclass
+class BodyContact:
+    """Non-smooth contact of bodies with each other and with static colliders (see the
+    module docstring). Build with :meth:`create`; set as ``RigidScene.contact``.
+
+    shapes: the bodies' :class:`~jaxpba.rigid.collide.ShapeSet`; colliders: tuple of
+    static shapes (``jp.Plane``, ``jp.Sphere``); restitution () e in [0, 1]; friction ()
+    mu; bounce_speed () m/s (slower impacts are inelastic); correction () fraction of the
+    depth beyond ``slop`` [m] removed per step; recovery_speed () m/s cap of that push;
+    margin () m (speculative contact distance and AABB growth); iterations,
+    push_iterations: solver passes (static); pair_capacity, window, contact_capacity:
+    broad-phase and contact slots (static); warn: warn at run time on overflow
+    (``create(check=True)``).
+    """
+
+    shapes: collide.ShapeSet
+    colliders: tuple = ()
+    restitution: jnp.ndarray = 0.0
+    friction: jnp.ndarray = 0.5
+    bounce_speed: jnp.ndarray = 0.2
+    correction: jnp.ndarray = 0.2
+    recovery_speed: jnp.ndarray = 1.0
+    slop: jnp.ndarray = 1e-4
+    margin: jnp.ndarray = 0.01
+    iterations: int = struct.static_field(default=30)
+    push_iterations: int = struct.static_field(default=20)
+    pair_capacity: int = struct.static_field(default=64)
+    window: int = struct.static_field(default=16)
+    contact_capacity: int = struct.static_field(default=512)
+    warn: bool = struct.static_field(default=False)
+
+    @classmethod
+    def create(cls, bodies: Sequence, *, colliders=None, restitution=0.0, friction=0.5, bounce_speed=0.2,
+               correction=0.2, recovery_speed=1.0, slop=1e-4, margin=0.01, iterations: int = 30,
+               push_iterations: int = 20, pair_capacity=None, window: int = 16, contact_capacity=None,
+               check: bool = False, dtype=None) -> "BodyContact":
+        """Contact for ``bodies`` (the list given to ``RigidScene.create``, or a ShapeSet).
+
+        colliders: static shapes (default: the ground plane y >= 0; ``()`` for none).
+        pair_capacity: default 4 B; contact_capacity: default 16 B
+        (16 contacts per body on average before overflow is reported).
+        """
+        dtype = dtype or jnp.result_type(float)
+        shapes = _shapes_from(bodies, dtype)
+        B = len(shapes.kinds)
+        colliders = _default_ground() if colliders is None else tuple(colliders)
+        for k, c in enumerate(colliders):
+            if not callable(getattr(c, "distance", None)):
+                raise ValueError(f"colliders[{k}]: not a collider ({type(c).__name__}); needs distance(p)")
+        K = max(1, max((len(getattr(b, "points", [0])) for b in (bodies if not isinstance(bodies, collide.ShapeSet) else [])), default=8))
+        f = lambda x: jnp.asarray(x, dtype)
+        out = cls(shapes=shapes, colliders=colliders, restitution=f(restitution), friction=f(friction),
+                  bounce_speed=f(bounce_speed), correction=f(correction), recovery_speed=f(recovery_speed),
+                  slop=f(slop), margin=f(margin), iterations=int(iterations), push_iterations=int(push_iterations),
+                  pair_capacity=int(pair_capacity or max(4 * B, 1)), window=int(window),
+                  contact_capacity=int(contact_capacity or max(16 * B, 64)), warn=bool(check))
+        out.check_params()
+        return out
+
+    def check_params(self, num_bodies=None):
+        """Validate parameters (host side)."""
+        _check_common(self, "BodyContact")
+        for fld in ("restitution", "bounce_speed", "correction", "recovery_speed", "slop"):
+            V.check_nonnegative(f"BodyContact.{fld}", getattr(self, fld))
+        if not V.is_tracer(self.restitution) and float(np.asarray(self.restitution)) > 1:
+            raise ValueError(f"BodyContact.restitution: must be in [0, 1], got {float(np.asarray(self.restitution))}")
+        if num_bodies is not None and len(self.shapes.kinds) != num_bodies:
+            raise ValueError(f"BodyContact.shapes: {len(self.shapes.kinds)} shapes for {num_bodies} bodies")
+        if int(self.iterations) < 1:
+            raise ValueError(f"BodyContact.iterations: must be >= 1, got {self.iterations}")
+
+    def check(self, num_bodies=None):
+        self.check_params(num_bodies)
+
+    def contacts(self, scene, state, kin=None) -> Contacts:
+        return find_contacts(self, scene, state, scene.kinematics(state) if kin is None else kin)
+
+    def report(self, scene, state) -> dict:
+        """Host-side counts at one state: pairs found, contacts found, overflow (0: none
+        missed), deepest penetration [m]."""
+        ct = jax.jit(lambda st: find_contacts(self, scene, st, scene.kinematics(st)))(state)
+        return {"pairs": int(ct.pairs.count), "pair_capacity": int(self.pair_capacity),
+                "contacts": int(ct.count), "contact_capacity": int(self.contact_capacity),
+                "overflow": int(ct.overflow),
+                "min_gap": float(jnp.min(jnp.where(ct.valid, ct.gap, jnp.inf)))}
+
+    def apply(self, scene, state, kin: Kinematics, P, L, dt):
+        """Contact-corrected momenta and the split-impulse pseudo-velocities:
+        (P, L, (dv, dw)) (B, 3) each, given the pose in ``state`` / ``kin``."""
+        dtype = P.dtype
+        dt = jnp.asarray(dt, dtype)
+        ct = find_contacts(self, scene, state, kin)
+        if self.warn:
+            jax.lax.cond(ct.overflow > 0, lambda o: jax.debug.callback(_warn_overflow, o), lambda o: None,
+                         ct.overflow)
+        B = scene.num_bodies
+        minv = _pad(1.0 / scene.mass.astype(dtype))
+        Iinv = _pad(kin.inv_inertia)
+        v = _pad(P / scene.mass[:, None])
+        w = _pad(_mv(kin.inv_inertia, L))
+        Iinv = Iinv.at[B].set(0.0)
+        minv = minv.at[B].set(0.0)
+        gap = ct.gap
+        vrel0 = v[ct.a] + jnp.cross(w[ct.a], ct.ra) - v[ct.b] - jnp.cross(w[ct.b], ct.rb)
+        vn0 = jnp.sum(vrel0 * ct.n, -1)
+        e, vthr = (jnp.asarray(x, dtype) for x in (self.restitution, self.bounce_speed))
+        target = jnp.where(gap > 0, -gap / dt, 0.0)
+        bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
+        target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
+        warm = None
+        cache = getattr(state, "contact", None)
+        if isinstance(cache, ContactCache) and cache.key.shape == ct.key.shape:
+            C = ct.key.shape[0]
+            j = jnp.minimum(jnp.searchsorted(cache.key, ct.key), C - 1)
+            hit = (cache.key[j] == ct.key) & ct.valid
+            warm = jnp.where(hit[:, None], cache.impulse[j].astype(dtype), 0.0)
+        v2, w2, J = _pgs(ct, v, w, minv, Iinv, target, jnp.asarray(self.friction, dtype), self.iterations, True,
+                         warm)
+        order = jnp.argsort(ct.key)
+        new_cache = ContactCache(key=ct.key[order], impulse=jnp.where(ct.valid[:, None], J, 0.0)[order])
+        slop, beta, vmax = (jnp.asarray(x, dtype) for x in (self.slop, self.correction, self.recovery_speed))
+        depth = jnp.maximum(-gap - slop, 0.0)
+        ptarget = jnp.where(gap < 0, jnp.minimum(beta * depth / dt, vmax), -jnp.maximum(gap, 0.0) / dt)
+        z = jnp.zeros_like(v)
+        dv, dw, _ = _pgs(ct, z, z, minv, Iinv, ptarget, 0.0, self.push_iterations, False)
+        I_w = kin.R @ scene.inertia.astype(dtype) @ jnp.swapaxes(kin.R, -1, -2)
+        P2 = v2[:B] * scene.mass[:, None]
+        L2 = _mv(I_w, w2[:B])
+        return P2, L2, Push(dv[:B], dw[:B], new_cache)
+
+    def initial_cache(self, scene, state=None) -> ContactCache:
+        """An empty warm start (``RigidState.contact`` of an initial state)."""
+        C = int(self.contact_capacity)
+        return ContactCache(key=jnp.full((C,), _NOKEY, jnp.int32),
+                            impulse=jnp.zeros((C, 3), scene.mass.dtype))
+
+
+@struct.dataclass
+class SmoothBodyContact:
+    """Smooth (C1 in the state) penalty contact of bodies with each other and with static
+    colliders, as a force effect (every integrator; for gradients).
+
+    Per contact: penetration d = s softplus(-gap / s) (s = ``smoothing`` [m]); normal
+    force f_n = k d sp(1 - alpha v_n) with sp a smooth max(., 0) (Hunt-Crossley damping
+    ``damping`` alpha [s/m] proportional to the penetration: the force starts from zero
+    at first touch, with no switch), friction -mu f_n v_t / sqrt(|v_t|^2 + slip^2).
+    stiffness k [N/m] per contact point. Equal and opposite on the other body. The set of
+    contacts comes from the broad phase and ``margin`` (piecewise constant in the state:
+    forces of points beyond the margin are below k s exp(-margin / s)).
+    """
+
+    shapes: collide.ShapeSet
+    colliders: tuple = ()
+    stiffness: jnp.ndarray = 1e5
+    damping: jnp.ndarray = 1.0
+    friction: jnp.ndarray = 0.5
+    smoothing: jnp.ndarray = 1e-3
+    slip: jnp.ndarray = 1e-2
+    margin: jnp.ndarray = 0.02
+    pair_capacity: int = struct.static_field(default=64)
+    window: int = struct.static_field(default=16)
+    contact_capacity: int = struct.static_field(default=512)
+
+    label = "smooth_body_contact"
+
+    @classmethod
+    def create(cls, bodies, *, colliders=None, stiffness=1e5, damping=1.0, friction=0.5, smoothing=1e-3,
+               slip=1e-2, margin=0.02, pair_capacity=None, window: int = 16, contact_capacity=None,
+               dtype=None) -> "SmoothBodyContact":
+        dtype = dtype or jnp.result_type(float)
+        shapes = _shapes_from(bodies, dtype)
+        B = len(shapes.kinds)
+        colliders = _default_ground() if colliders is None else tuple(colliders)
+        K = max(1, max((len(b.points) for b in (bodies if not isinstance(bodies, collide.ShapeSet) else [])), default=8))
+        f = lambda x: jnp.asarray(x, dtype)
+        out = cls(shapes=shapes, colliders=colliders, stiffness=f(stiffness), damping=f(damping),
+                  friction=f(friction), smoothing=f(smoothing), slip=f(slip), margin=f(margin),
+                  pair_capacity=int(pair_capacity or max(4 * B, 1)), window=int(window),
+                  contact_capacity=int(contact_capacity or max(16 * B, 64)))
+        _check_common(out, "SmoothBodyContact")
+        V.check_scalar_positive("SmoothBodyContact.stiffness", stiffness)
+        V.check_scalar_positive("SmoothBodyContact.smoothing", smoothing)
+        V.check_scalar_positive("SmoothBodyContact.slip", slip)
+        V.check_nonnegative("SmoothBodyContact.damping", damping)
+        return out
+
+    def check(self, num_bodies=None):
+        if num_bodies is not None and len(self.shapes.kinds) != num_bodies:
+            raise ValueError(f"SmoothBodyContact.shapes: {len(self.shapes.kinds)} shapes for {num_bodies} bodies")
+
+    def wrench(self, scene, state, kin: Kinematics):
+        ct = find_contacts(self, scene, state, kin)
+        dtype = state.x.dtype
+        B = scene.num_bodies
+        v = _pad(kin.v)
+        w = _pad(kin.omega)
+        vrel = v[ct.a] + jnp.cross(w[ct.a], ct.ra) - v[ct.b] - jnp.cross(w[ct.b], ct.rb)
+        vn = jnp.sum(vrel * ct.n, -1)
+        vt = vrel - vn[:, None] * ct.n
+        s = jnp.asarray(self.smoothing, dtype)
+        pen = s * jax.nn.softplus(-ct.gap / s)
+        u = 1.0 - jnp.asarray(self.damping, dtype) * vn
+        tau = 10.0
+        fn = jnp.asarray(self.stiffness, dtype) * pen * jax.nn.softplus(tau * u) / tau
+        ft = -jnp.asarray(self.friction, dtype) * fn[:, None] * vt / jnp.sqrt(
+            jnp.sum(vt * vt, -1, keepdims=True) + jnp.asarray(self.slip, dtype) ** 2)
+        F = (fn[:, None] * ct.n + ft) * ct.valid[:, None].astype(dtype)
+        nb = B + 1
+        f = jax.ops.segment_sum(F, ct.a, nb) - jax.ops.segment_sum(F, ct.b, nb)
+        T = jax.ops.segment_sum(jnp.cross(ct.ra, F), ct.a, nb) - jax.ops.segment_sum(jnp.cross(ct.rb, F), ct.b, nb)
+        return f[:B], T[:B]
