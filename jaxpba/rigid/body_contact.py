@@ -40,7 +40,7 @@ import numpy as np
 from .. import struct
 from .. import validate as V
 from . import collide
-from .broadphase import Pairs, sweep_pairs
+from .broadphase import Pairs, first_true as _first, sweep_pairs
 from .state import Kinematics
 
 __all__ = ["BodyContact", "SmoothBodyContact", "Contacts", "ContactCache", "Push", "find_contacts"]
@@ -157,7 +157,7 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
     active = ok & (gap < jnp.asarray(model.margin, dtype))
     C = int(model.contact_capacity)
     count = jnp.sum(active).astype(jnp.int32)
-    (k,) = jax.lax.stop_gradient(jnp.nonzero(active, size=C, fill_value=0))
+    k = _first(active, C)
     valid = jnp.arange(C) < count
     pick = lambda x: x[k]
     overflow = (pair_overflow + jnp.maximum(count - C, 0)).astype(jnp.int32)
@@ -383,7 +383,7 @@ class BodyContact:
         cache = getattr(state, "contact", None)
         if isinstance(cache, ContactCache) and cache.key.shape == ct.key.shape:
             C = ct.key.shape[0]
-            j = jnp.minimum(jnp.searchsorted(cache.key, ct.key), C - 1)
+            j = jnp.minimum(jnp.searchsorted(cache.key, ct.key, method="sort"), C - 1)
             hit = (cache.key[j] == ct.key) & ct.valid
             warm = jnp.where(hit[:, None], cache.impulse[j].astype(dtype), 0.0)
         v2, w2, J = _pgs(ct, v, w, minv, Iinv, target, jnp.asarray(self.friction, dtype), self.iterations, True,

@@ -24,7 +24,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["Pairs", "sweep_pairs"]
+__all__ = ["Pairs", "sweep_pairs", "first_true"]
+
+
+def first_true(mask, size: int):
+    """Indices (size,) of the first ``size`` True entries of a 1-D mask, in order, then
+    of False entries (a stable sort: compiles much faster than ``jnp.nonzero(size=)`` on CPU)."""
+    n = mask.shape[0]
+    order = jnp.argsort(jnp.logical_not(mask), stable=True).astype(jnp.int32)
+    if size <= n:
+        return order[:size]
+    return jnp.concatenate([order, jnp.zeros((size - n,), jnp.int32)])
+
+
+_first = first_true
 
 
 class Pairs(NamedTuple):
@@ -64,7 +77,7 @@ def sweep_pairs(lo, hi, *, capacity: int, window: int) -> Pairs:
     missed = (last < B) & (slo[jnp.minimum(last, B - 1)] <= shi)
     flat = ov.reshape(-1)
     count = jnp.sum(flat).astype(jnp.int32)
-    (k,) = jnp.nonzero(flat, size=capacity, fill_value=0)
+    k = _first(flat, capacity)
     valid = jnp.arange(capacity) < count
     a, b = i.reshape(-1)[k], j.reshape(-1)[k]
     a, b = jnp.where(valid, jnp.minimum(a, b), 0), jnp.where(valid, jnp.maximum(a, b), 0)

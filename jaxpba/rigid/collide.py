@@ -13,9 +13,10 @@ mass), one of three kinds:
 Contact is found point-against-shape: the sphere-swept contact points of one body
 (``scene.points``, ``scene.radius``) are tested against the other body's shape, both
 ways (see :mod:`jaxpba.rigid.body_contact`). Where a point lies inside a shape and
-several faces are equally near (a corner of one box on the edge of another, as in a
-tower of equal cubes), the face whose normal points towards the other body's centre
-wins, so that a stacked box is pushed up rather than sideways.
+several faces are about equally near (within 5 mm: a corner of one box on the edge of
+another, as in a tower of equal cubes), a face whose normal points towards the other
+body's centre wins, so that a stacked box is pushed up rather than sideways; beyond
+that the nearest face wins (the exact signed distance).
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ __all__ = ["ShapeSet", "RBOX", "CYLINDER", "HULL", "box_shape", "sphere_shape", 
            "cylinder_shape", "hull_shape", "shape_of_body", "distance", "aabb"]
 
 RBOX, CYLINDER, HULL = 0, 1, 2
-_BIG = 1e6          # penalty [m] for a face whose normal points away from the other body
+_TIE = 5e-3         # [m]: a face whose normal points away from the other body loses ties within this
 
 
 @struct.dataclass
@@ -155,7 +156,7 @@ def _pick_face(q, normals, toward):
     towards ``toward`` (..., 3) (the other body's centre seen from the point), else the
     largest q."""
     ok = jnp.sum(normals * toward[..., None, :], -1) > 0
-    score = jnp.where(ok, q, q - _BIG)
+    score = jnp.where(ok, q, q - _TIE)
     k = jnp.argmax(score, axis=-1)
     qk = jnp.take_along_axis(q, k[..., None], -1)[..., 0]
     nk = jnp.take_along_axis(normals, k[..., None, None], -2)[..., 0, :]
@@ -197,7 +198,7 @@ def _hull(p, planes, toward):
     q = jnp.sum(nf * p[..., None, :], -1) - df                 # (..., F)
     ok = jnp.sum(nf * toward[..., None, :], -1) > 0
     inside = jnp.all(q <= 0, -1)
-    score = jnp.where(inside & ~ok, q - _BIG, q)
+    score = jnp.where(inside[..., None] & ~ok, q - _TIE, q)
     k = jnp.argmax(score, -1)
     qk = jnp.take_along_axis(q, k[..., None], -1)[..., 0]
     nk = jnp.take_along_axis(nf, k[..., None, None], -2)[..., 0, :]

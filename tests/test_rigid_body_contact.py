@@ -1,0 +1,192 @@
+"""Body-body contact: narrow phase, broad phase, the impulse solver and the smooth mode."""
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba
+import jaxpba.rigid as rb
+from jaxpba.rigid import body_contact as bc
+from jaxpba.rigid import broadphase, collide
+
+G = 9.8
+DT = 1e-3
+CUBE = 0.2
+
+
+# ----------------------------------------------------------------- narrow phase
+def test_shape_distances_match_closed_forms():
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.6, 0.6, (400, 3))
+    shapes = collide.ShapeSet.create([collide.box_shape((0.4, 0.6, 0.8)), collide.sphere_shape(0.3),
+                                      collide.capsule_shape(0.1, 0.5), collide.cylinder_shape(0.25, 0.6),
+                                      collide.hull_shape(rb.box_mesh((0.4, 0.6, 0.8))[0])])
+    tw = jnp.asarray(p)          # "towards the other body" = outwards: no tie-break, the exact SDF
+    d = lambda k: [np.asarray(a) for a in collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p), tw)]
+    h = np.array([0.2, 0.3, 0.4])
+    q = np.abs(p) - h
+    box = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+    np.testing.assert_allclose(d(0)[0], box, atol=1e-12)
+    np.testing.assert_allclose(d(1)[0], np.linalg.norm(p, axis=1) - 0.3, atol=1e-12)
+    seg = p.copy()
+    seg[:, :2] = 0
+    seg[:, 2] = np.clip(p[:, 2], -0.25, 0.25)
+    np.testing.assert_allclose(d(2)[0], np.linalg.norm(p - seg, axis=1) - 0.1, atol=1e-12)
+    dc = np.stack([np.linalg.norm(p[:, :2], axis=1) - 0.25, np.abs(p[:, 2]) - 0.3], 1)
+    cyl = np.linalg.norm(np.maximum(dc, 0), axis=1) + np.minimum(dc.max(1), 0)
+    np.testing.assert_allclose(d(3)[0], cyl, atol=1e-12)
+    inside = box <= 0
+    np.testing.assert_allclose(d(4)[0][inside], box[inside], atol=1e-12)   # hull: exact inside
+    assert np.all(d(4)[0][~inside] > 0) and np.all(d(4)[0][~inside] <= box[~inside] + 1e-12)
+    for k in range(5):                                   # unit normals, equal to the SDF gradient where smooth
+        n = d(k)[1]
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
+    eps = 1e-6
+    for k in (0, 1, 2, 3):
+        fd = np.stack([(collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p + eps * e), tw)[0]
+                        - collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p - eps * e), tw)[0])
+                       / (2 * eps) for e in np.eye(3)], 1)
+        ok = np.linalg.norm(fd, axis=1) > 0.999        # away from the medial axis (kinks)
+        assert ok.mean() > 0.9
+        np.testing.assert_allclose(d(k)[1][ok], np.asarray(fd)[ok], atol=1e-5)
+
+
+def test_corner_on_edge_of_equal_cube_pushes_up():
+    # the corner of a stacked cube sits on the top edge of the one below: the face
+    # normal towards the upper cube's centre (+y) wins, not the side face (+x)
+    shapes = collide.ShapeSet.create([collide.box_shape((CUBE,) * 3)])
+    p = jnp.asarray([[0.1, 0.1 - 1e-4, 0.1]])
+    phi, n = collide.distance(shapes, jnp.zeros((1,), jnp.int32), p, jnp.asarray([[0.0, 0.2, 0.0]]) - p)
+    np.testing.assert_allclose(np.asarray(n), [[0.0, 1.0, 0.0]])
+    np.testing.assert_allclose(float(phi[0]), -1e-4, atol=1e-15)
+
+
+# ------------------------------------------------------------------ broad phase
+def _brute(lo, hi):
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    B = len(lo)
+    return {(i, j) for i in range(B) for j in range(i + 1, B)
+            if np.all(lo[i] <= hi[j]) and np.all(lo[j] <= hi[i])}
+
+
+def test_sweep_finds_all_pairs_and_reports_overflow():
+    rng = np.random.default_rng(1)
+    c = rng.uniform(0, 3, (60, 3))
+    lo, hi = jnp.asarray(c - 0.25), jnp.asarray(c + 0.25)
+    want = _brute(lo, hi)
+    sweep = jax.jit(broadphase.sweep_pairs, static_argnames=("capacity", "window"))
+    pr = sweep(lo, hi, capacity=256, window=59)
+    got = {(int(i), int(j)) for i, j, v in zip(pr.i, pr.j, pr.valid) if v}
+    assert got == want and int(pr.overflow) == 0 and int(pr.count) == len(want)
+    small = sweep(lo, hi, capacity=len(want) - 3, window=59)       # too few slots: counted
+    assert int(small.overflow) == 3 and int(small.count) == len(want)
+    short = sweep(lo, hi, capacity=256, window=2)                     # too short a window: counted
+    got2 = {(int(i), int(j)) for i, j, v in zip(short.i, short.j, short.valid) if v}
+    assert got2 < want and int(short.overflow) > 0
+
+
+# ---------------------------------------------------------- the impulse solver
+@pytest.fixture(scope="module")
+def spheres():
+    bodies = [rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=3.0)]
+    contact = rb.BodyContact.create(bodies, colliders=(), restitution=0.5, friction=0.3, bounce_speed=0.01)
+    return rb.make_scene(bodies, contact=contact, integrator="symplectic_euler")
+
+
+def test_head_on_spheres_conserve_momentum_with_restitution(spheres):
+    e = 0.5
+    s0 = spheres.init_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]], v=[[2.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    f = jaxpba.simulate(spheres, s0, DT, 400).final
+    v = np.asarray(f.P) / np.asarray(spheres.mass)[:, None]
+    np.testing.assert_allclose(np.asarray(f.P).sum(0), np.asarray(s0.P).sum(0), atol=1e-12)
+    np.testing.assert_allclose(v[1, 0] - v[0, 0], e * 3.0, rtol=1e-9)      # separation = e x approach
+    np.testing.assert_allclose(v[:, 1:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(f.L), 0.0, atol=1e-12)          # central impact: no spin
+    assert float(f.x[1, 0] - f.x[0, 0]) > 0.2                             # apart, not through
+
+
+def test_overflow_warns_with_check():
+    bodies = [rb.sphere(0.1, mass=1.0)] * 3
+    contact = rb.BodyContact.create(bodies, colliders=(), pair_capacity=1, check=True)
+    scene = rb.make_scene(bodies, contact=contact, integrator="symplectic_euler")
+    s0 = scene.init_state(x=[[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert contact.report(scene, s0)["overflow"] == 1             # 2 overlapping pairs, 1 slot
+    with pytest.warns(RuntimeWarning, match="did not fit the broad phase"):
+        jax.block_until_ready(jax.jit(lambda s: scene.step(s, DT))(s0).x)
+        jax.effects_barrier()
+
+
+N_TOWER = 5
+
+
+@pytest.fixture(scope="module")
+def tower():
+    bodies = [rb.box((CUBE,) * 3, density=500.0)] * N_TOWER
+    contact = rb.BodyContact.create(bodies, restitution=0.0, friction=0.6, slop=1e-5)
+    scene = rb.make_scene(bodies, effects=[rb.Gravity()], contact=contact)
+    rest = np.array([[0.0, 0.5 * CUBE + CUBE * k, 0.0] for k in range(N_TOWER)])
+    save = lambda s: (s.x, jnp.sum(scene.kinetic_energy(s)), scene.energy(s))
+    run = jax.jit(lambda s: jaxpba.simulate(scene, s, DT, 1500, save_every=10, save=save))
+    return scene, rest, run
+
+
+def test_tower_of_cubes_stands(tower):
+    scene, rest, run = tower
+    s0 = scene.init_state(x=rest)
+    traj = run(s0)
+    x, ke, E = (np.asarray(a) for a in traj.frames)
+    drift = np.linalg.norm(x - rest[None], axis=-1)
+    assert drift.max() < 1e-3                         # every cube (each resting on a cube) within 1 mm
+    assert drift[:, -1].max() < 1e-3                  # the top one too, for 1.5 s
+    assert E.max() <= E[0] + 1e-9                     # no energy gained
+    assert ke.max() < 1e-3                            # settling of the first (cold-start) steps only
+    assert ke[-100:].max() < 1e-12                    # then at rest (warm-started solver)
+
+
+@pytest.mark.parametrize("where", ["ground", "box"])
+def test_penetration_resolved_without_energy_gain(tower, where):
+    # the bottom cube 10 cm inside the ground, or the second cube 5 cm inside the first
+    scene, rest, run = tower
+    x0 = rest.copy()
+    if where == "ground":
+        x0[:, 1] -= 0.1
+    else:
+        x0[1:, 1] -= 0.05
+    traj = run(scene.init_state(x=x0))
+    x, ke, E = (np.asarray(a) for a in traj.frames)
+    E_rest = float(scene.energy(scene.init_state(x=rest)))
+    assert (x[:, :, 1] - rest[None, :, 1]).max() < 1e-3          # never rises more than 1 mm above rest
+    np.testing.assert_allclose(x[-1], rest, atol=1e-3)             # ends at rest on the surface
+    assert ke.max() < 1e-3                                       # pushed out, not launched
+    assert E.max() <= E_rest + 1e-3 and ke[-10:].max() < 1e-6
+
+
+# -------------------------------------------------------------- smooth mode
+def test_smooth_box_box_gradient_matches_central_differences():
+    # a box thrown down onto a heavier box (no gravity, no ground), off centre so that
+    # the contact also spins both; the impact happens mid-run
+    bodies = [rb.box((0.6, 0.2, 0.6), density=2000.0), rb.box((0.2, 0.2, 0.2), density=500.0)]
+    pen = rb.SmoothBodyContact.create(bodies, colliders=(), stiffness=2e4, damping=2.0, friction=0.4,
+                                      smoothing=1e-3)
+    scene = rb.make_scene(bodies, effects=[pen], integrator="symplectic_euler")
+    steps = 120
+
+    def loss(p):
+        y0, vy = p[0], p[1]
+        s = scene.init_state(x=jnp.stack([jnp.zeros(3), jnp.stack([0.1, y0, 0.05])]),
+                             v=jnp.stack([jnp.zeros(3), jnp.stack([0.3, vy, 0.0])]))
+        f = jaxpba.simulate(scene, s, DT, steps).final
+        return f.x[1, 1] + 0.3 * f.x[0, 1] + 0.05 * f.L[1, 2] + 0.05 * f.L[1, 0]
+
+    p0 = jnp.asarray([0.21, -0.5])             # touches after ~20 ms, impact spread over the run
+    g = np.asarray(jax.jit(jax.grad(loss))(p0))
+    lf = jax.jit(loss)
+    h = 1e-6
+    fd = np.array([(lf(p0 + h * e) - lf(p0 - h * e)) / (2 * h) for e in np.eye(2)])
+    assert np.all(np.isfinite(g)) and np.abs(g).min() > 1e-3
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
+    # C1 at first touch: the gradient varies continuously with the impact time
+    g2 = np.asarray(jax.jit(jax.grad(loss))(p0 + jnp.asarray([1e-5, 0.0])))
+    np.testing.assert_allclose(g2, g, rtol=1e-2, atol=1e-6)
