@@ -190,3 +190,32 @@ def test_smooth_box_box_gradient_matches_central_differences():
     # C1 at first touch: the gradient varies continuously with the impact time
     g2 = np.asarray(jax.jit(jax.grad(loss))(p0 + jnp.asarray([1e-5, 0.0])))
     np.testing.assert_allclose(g2, g, rtol=1e-2, atol=1e-6)
+
+
+# ------------------------------------------------------- particles meet bodies
+def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
+    # a 6 x 6 cloth thrown down onto a free box, both falling under gravity (no ground):
+    # the cloth pushes the box down, and the total momentum changes by the gravity
+    # impulse only (the coupling's impulses are equal and opposite)
+    n, h = 6, 0.05
+    cloth = jaxpba.cloth(n, spacing=h, ks=20.0, kd=0.05, mass=0.01, pin="none", dtype=np.float64)
+    box = rb.box((CUBE,) * 3, mass=1.0)
+    rigid = rb.make_scene([box], effects=[rb.Gravity()], integrator="symplectic_euler")
+    touch = rb.ParticleBodyContact.create([box], radius=0.005, stiffness=500.0, damping=2.0, friction=0.3)
+    scene = rb.MixedScene.create(cloth, rigid, [touch])
+    x = np.asarray(cloth.initial_state().x, np.float64) + np.array([-0.5 * h * (n - 1), 0.13, -0.5 * h * (n - 1)])
+    s0 = scene.initial_state(cloth.initial_state(np.tile([0.0, -1.0, 0.0], (n * n, 1)), positions=x),
+                             rigid.initial_state(x=[[0.0, 0.0, 0.0]]))
+    M = float(np.sum(cloth.mass)) + 1.0
+    def gap(s):      # smallest signed distance of a particle to the box surface (box axis-aligned: no spin)
+        local = s.particles.x - s.rigid.x[0]
+        return jnp.min(collide.distance(touch.shapes, jnp.zeros(n * n, jnp.int32), local, local)[0])
+    save = lambda s: (scene.linear_momentum(s), s.rigid.P[0], gap(s), jnp.max(jnp.abs(s.rigid.L)))
+    P, Pb, g, spin = (np.asarray(a) for a in jaxpba.simulate(scene, s0, DT, 300, save_every=10, save=save).frames)
+    t = DT * 10 * np.arange(1, P.shape[0] + 1)
+    P0 = np.asarray(scene.linear_momentum(s0))
+    np.testing.assert_allclose(P, P0 + np.outer(t, [0.0, -G * M, 0.0]), atol=1e-10)
+    free_fall = -G * 1.0 * t
+    assert (free_fall - Pb[:, 1]).max() > 0.03                   # the box was pushed down by the cloth
+    assert g.min() > -0.01 and g[-1] < 0.01                   # resting on it, not through it
+    assert spin.max() < 1e-9                                     # symmetric drop: no torque

@@ -21,6 +21,7 @@ from . import quat
 from .body import RigidBody, box, box_mesh, capsule, custom, cylinder, from_mesh, sphere, sphere_mesh
 from .contact import ImpulseContact, PenaltyContact, Plane, SphereCollider
 from .body_contact import BodyContact, SmoothBodyContact
+from .particle_contact import ParticleBodyContact
 from .effects import Damping, ForceTorque, Gravity, PointForce, PointSprings
 from .integrators import INTEGRATORS
 from .mixed import CouplingSprings, MixedScene, MixedState
@@ -31,7 +32,7 @@ from .state import Kinematics, RigidState
 
 __all__ = [
     "quat", "RigidBody", "box", "sphere", "capsule", "cylinder", "from_mesh", "custom", "box_mesh",
-    "sphere_mesh", "BodyContact", "SmoothBodyContact", "ImpulseContact", "PenaltyContact", "Plane", "SphereCollider", "Damping",
+    "sphere_mesh", "BodyContact", "SmoothBodyContact", "ParticleBodyContact", "ImpulseContact", "PenaltyContact", "Plane", "SphereCollider", "Damping",
     "ForceTorque", "Gravity", "PointForce", "PointSprings", "INTEGRATORS", "MassProperties",
     "box_properties", "capsule_properties", "check_mesh", "cylinder_properties",
     "mesh_mass_properties", "principal_axes", "rotate_inertia", "sphere_properties",

@@ -116,7 +116,7 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
     NC = len(model.colliders)
     body = jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32)[:, None], (B, K))
     kidx = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32)[None, :], (B, K))
-    keyf = lambda a, o, k: (a * (B + NC) + o) * K + k
+    keyf = lambda a, o, k: (a * (B + NC) + o) * (K + model.shapes.samples.shape[1]) + k
     for ci, c in enumerate(model.colliders):
         g, n = c.distance(pw.reshape(B * K, 3))
         g, n = g.reshape(B, K) - rad[:, None], n.reshape(B, K, 3).astype(dtype)
@@ -125,6 +125,15 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
                       ra.reshape(-1, 3), jnp.zeros((B * K, 3), dtype), g.reshape(-1), pmask.reshape(-1),
                       keyf(body, B + ci, kidx).reshape(-1)))
     shapes = model.shapes
+    S = shapes.samples.shape[1]
+    if S:       # extra sample points (box face centres ...) for body-body contact only
+        rs_ = _mv(kin.R[:, None], shapes.samples.astype(dtype))
+        pw2 = jnp.concatenate([pw, state.x[:, None, :] + rs_], 1)
+        pmask2 = jnp.concatenate([pmask, shapes.sample_mask > 0], 1)
+        rad2 = jnp.concatenate([jnp.broadcast_to(rad[:, None], (B, K)), jnp.zeros((B, S), dtype)], 1)
+    else:
+        pw2, pmask2, rad2 = pw, pmask, jnp.broadcast_to(rad[:, None], (B, K))
+    KP = K + S
     if B >= 2:
         lo, hi = collide.aabb(shapes, state.x, kin.R, jnp.asarray(model.margin, dtype))
         pr = sweep_pairs(lo, hi, capacity=int(model.pair_capacity), window=int(model.window))
@@ -132,19 +141,20 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
         A = jnp.stack([pr.i, pr.j])                        # (2, M): points of A against shape of O
         O = jnp.stack([pr.j, pr.i])
         Rt = jnp.swapaxes(kin.R[O], -1, -2)                  # (2, M, 3, 3)
-        pts = pw[A]                                          # (2, M, K, 3)
+        pts = pw2[A]                                         # (2, M, K + S, 3)
         xo = state.x[O][:, :, None, :]
         local = _mv(Rt[:, :, None], pts - xo)
         toward = _mv(Rt[:, :, None], state.x[A][:, :, None, :] - pts)
-        idx = jnp.broadcast_to(O[:, :, None], (2, M, K))
+        idx = jnp.broadcast_to(O[:, :, None], (2, M, KP))
         phi, nl = collide.distance(shapes, idx, local, toward)
         n = _mv(kin.R[O][:, :, None], nl)
-        gap = phi - rad[A][:, :, None]
-        cp = pts - rad[A][:, :, None, None] * n
+        radA = rad2[A]
+        gap = phi - radA
+        cp = pts - radA[..., None] * n
         ra, rb = cp - state.x[A][:, :, None, :], cp - xo
-        ok = pr.valid[None, :, None] & pmask[A]
-        aa = jnp.broadcast_to(A[:, :, None], (2, M, K))
-        kk = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (2, M, K))
+        ok = pr.valid[None, :, None] & pmask2[A]
+        aa = jnp.broadcast_to(A[:, :, None], (2, M, KP))
+        kk = jnp.broadcast_to(jnp.arange(KP, dtype=jnp.int32), (2, M, KP))
         parts.append((aa.reshape(-1), idx.reshape(-1), n.reshape(-1, 3), ra.reshape(-1, 3), rb.reshape(-1, 3),
                       gap.reshape(-1), ok.reshape(-1), keyf(aa, idx, kk).reshape(-1)))
         pair_overflow = pr.overflow

@@ -44,11 +44,13 @@ class _Shape:
     planes: tuple = struct.static_field(default=())   # ((nx, ny, nz, d), ...) for hulls
     bound_lo: tuple = struct.static_field(default=None)
     bound_hi: tuple = struct.static_field(default=None)
+    samples: tuple = struct.static_field(default=())   # extra object-space points for body-body contact
 
 
 def box_shape(size) -> _Shape:
     h = tuple(0.5 * float(s) for s in np.asarray(size, np.float64))
-    return _Shape(kind=RBOX, half=h, rounding=0.0)
+    faces = tuple(tuple(float(sg * h[a]) if k == a else 0.0 for k in range(3)) for a in range(3) for sg in (-1, 1))
+    return _Shape(kind=RBOX, half=h, rounding=0.0, samples=faces)
 
 
 def sphere_shape(radius) -> _Shape:
@@ -60,8 +62,8 @@ def capsule_shape(radius, height) -> _Shape:
 
 
 def cylinder_shape(radius, height) -> _Shape:
-    r = float(radius)
-    return _Shape(kind=CYLINDER, half=(r, r, 0.5 * float(height)))
+    r, hz = float(radius), 0.5 * float(height)
+    return _Shape(kind=CYLINDER, half=(r, r, hz), samples=((0.0, 0.0, -hz), (0.0, 0.0, hz)))
 
 
 def hull_shape(points) -> _Shape:
@@ -105,7 +107,10 @@ class ShapeSet:
     kinds: static tuple (B,) of kind codes; kind: (B,) int32 (the same, as an array);
     half: (B, 3) half extents [m]; rounding: (B,) [m]; planes: (B, F, 4) hull
     half-spaces (n, d) (padding: n = 0, d = 1e6); bound_c, bound_h: (B, 3) centre and
-    half extents of each shape's object-space bounding box (rounding included) [m].
+    half extents of each shape's object-space bounding box (rounding included) [m];
+    samples (B, S, 3), sample_mask (B, S): extra points tested against other bodies'
+    shapes besides the contact points (face centres of boxes, cap centres of cylinders:
+    they find the way out of deep penetrations where corners sit on faces' edges).
     """
 
     kind: jnp.ndarray
@@ -114,6 +119,8 @@ class ShapeSet:
     planes: jnp.ndarray
     bound_c: jnp.ndarray
     bound_h: jnp.ndarray
+    samples: jnp.ndarray
+    sample_mask: jnp.ndarray
     kinds: tuple = struct.static_field(default=())
 
     @classmethod
@@ -132,11 +139,17 @@ class ShapeSet:
                 bc[k], bh[k] = 0.5 * (lo + hi), 0.5 * (hi - lo)
             else:
                 bh[k] = np.asarray(s.half) + s.rounding
+        S = max([len(s.samples) for s in shapes] + [0])
+        smp, smask = np.zeros((B, S, 3)), np.zeros((B, S))
+        for k, s in enumerate(shapes):
+            if s.samples:
+                smp[k, :len(s.samples)] = np.asarray(s.samples)
+                smask[k, :len(s.samples)] = 1.0
         f = lambda a: jnp.asarray(a, dtype)
         kinds = tuple(int(s.kind) for s in shapes)
         return cls(kind=jnp.asarray(kinds, jnp.int32), half=f([s.half for s in shapes]),
                    rounding=f([s.rounding for s in shapes]), planes=f(planes), bound_c=f(bc), bound_h=f(bh),
-                   kinds=kinds)
+                   samples=f(smp), sample_mask=f(smask), kinds=kinds)
 
 
 def _safe_norm(d):

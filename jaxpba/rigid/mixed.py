@@ -139,8 +139,9 @@ class MixedScene:
             raise ValueError(f"rigid: expected a RigidScene, got {type(rigid).__name__}")
         couplings = tuple(couplings)
         for k, c in enumerate(couplings):
-            if not isinstance(c, CouplingSprings):
-                raise ValueError(f"couplings[{k}]: expected CouplingSprings, got {type(c).__name__}")
+            from .particle_contact import ParticleBodyContact
+            if not isinstance(c, (CouplingSprings, ParticleBodyContact)):
+                raise ValueError(f"couplings[{k}]: expected CouplingSprings or ParticleBodyContact, got {type(c).__name__}")
             c.check(particles.num_particles, rigid.num_bodies)
         integrator = integrator or (particles.default_integrator, rigid.default_integrator)
         return cls(particles=particles, rigid=rigid, couplings=couplings, default_integrator=tuple(integrator))
