@@ -212,7 +212,7 @@ def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
         return jnp.min(collide.distance(touch.shapes, jnp.zeros(n * n, jnp.int32), local, local)[0])
     save = lambda s: (scene.linear_momentum(s), s.rigid.P[0], gap(s), jnp.max(jnp.abs(s.rigid.L)))
     P, Pb, g, spin = (np.asarray(a) for a in jaxpba.simulate(scene, s0, DT, 300, save_every=10, save=save).frames)
-    t = DT * 10 * np.arange(1, P.shape[0] + 1)
+    t = DT * 10 * np.arange(P.shape[0])                         # frame 0 is the initial state
     P0 = np.asarray(scene.linear_momentum(s0))
     np.testing.assert_allclose(P, P0 + np.outer(t, [0.0, -G * M, 0.0]), atol=1e-10)
     free_fall = -G * 1.0 * t

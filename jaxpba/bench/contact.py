@@ -4,7 +4,8 @@ Body-body contact (:class:`jaxpba.rigid.BodyContact`, implicit-midpoint step, fl
 dt = 1e-3), one record per case:
 
 * ``drop1024``: 1,024 boxes 0.2 x 0.4 x 0.6 m (density 500) released at 1 m onto the
-  ground plane, 1 m apart (independent of each other; the broad phase still runs), 1 s.
+  ground plane, 1 m apart (independent of each other; the broad phase still runs, with
+  B/8 pair slots and 8 B contact slots), 1 s.
   ``max_speed_ratio`` is the largest speed of any body over the run divided by the
   free-fall impact speed sqrt(2 g h) (<= 1: nothing gains energy at impact).
 * ``tower10``: 10 cubes of 0.2 m stacked face to face, ``--tower-seconds`` (2 s);
@@ -70,7 +71,8 @@ def drop(n=1024, steps=1000):
     side = int(math.ceil(math.sqrt(n)))
     g = np.arange(n)
     x = np.c_[(g % side) * 1.0, np.full(n, 1.0), (g // side) * 1.0]
-    scene = _scene(bodies, restitution=0.0, friction=0.5)
+    # independent boxes: few pair slots suffice (overflow would be reported in the record)
+    scene = _scene(bodies, restitution=0.0, friction=0.5, pair_capacity=max(n // 8, 8), contact_capacity=8 * n)
     s0 = scene.initial_state(x=x)
     compile_s, wall, (xs, vmax), final = _time("drop", scene, s0, steps, 10)
     fall = math.sqrt(2 * G * (1.0 - 0.2))          # centre from 1 m to its resting height 0.2 m

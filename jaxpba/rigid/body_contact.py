@@ -116,7 +116,7 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
     NC = len(model.colliders)
     body = jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32)[:, None], (B, K))
     kidx = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32)[None, :], (B, K))
-    keyf = lambda a, o, k: (a * (B + NC) + o) * (K + model.shapes.samples.shape[1]) + k
+    keyf = lambda a, o, k: (a * (B + NC) + o) * (K + model.shapes.samples.shape[1]) + k   # unique per point
     for ci, c in enumerate(model.colliders):
         g, n = c.distance(pw.reshape(B * K, 3))
         g, n = g.reshape(B, K) - rad[:, None], n.reshape(B, K, 3).astype(dtype)
@@ -125,7 +125,8 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
                       ra.reshape(-1, 3), jnp.zeros((B * K, 3), dtype), g.reshape(-1), pmask.reshape(-1),
                       keyf(body, B + ci, kidx).reshape(-1)))
     shapes = model.shapes
-    S = shapes.samples.shape[1]
+    exact = isinstance(model, SmoothBodyContact)     # smooth mode: exact SDF, no extra samples
+    S = 0 if exact else shapes.samples.shape[1]
     if S:       # extra sample points (box face centres ...) for body-body contact only
         rs_ = _mv(kin.R[:, None], shapes.samples.astype(dtype))
         pw2 = jnp.concatenate([pw, state.x[:, None, :] + rs_], 1)
@@ -144,7 +145,9 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
         pts = pw2[A]                                         # (2, M, K + S, 3)
         xo = state.x[O][:, :, None, :]
         local = _mv(Rt[:, :, None], pts - xo)
-        toward = _mv(Rt[:, :, None], state.x[A][:, :, None, :] - pts)
+        # tie-break of equally near faces towards A's centre (impulse mode); the smooth mode
+        # takes the exact signed distance (outwards: no tie-break), continuous in the pose
+        toward = local if exact else _mv(Rt[:, :, None], state.x[A][:, :, None, :] - pts)
         idx = jnp.broadcast_to(O[:, :, None], (2, M, KP))
         phi, nl = collide.distance(shapes, idx, local, toward)
         n = _mv(kin.R[O][:, :, None], nl)
@@ -319,7 +322,7 @@ class BodyContact:
         """Contact for ``bodies`` (the list given to ``RigidScene.create``, or a ShapeSet).
 
         colliders: static shapes (default: the ground plane y >= 0; ``()`` for none).
-        pair_capacity: default 4 B; contact_capacity: default 16 B
+        pair_capacity: default 2 B; contact_capacity: default 16 B
         (16 contacts per body on average before overflow is reported).
         """
         dtype = dtype or jnp.result_type(float)
@@ -334,7 +337,7 @@ class BodyContact:
         out = cls(shapes=shapes, colliders=colliders, restitution=f(restitution), friction=f(friction),
                   bounce_speed=f(bounce_speed), correction=f(correction), recovery_speed=f(recovery_speed),
                   slop=f(slop), margin=f(margin), iterations=int(iterations), push_iterations=int(push_iterations),
-                  pair_capacity=int(pair_capacity or max(4 * B, 1)), window=int(window),
+                  pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
                   contact_capacity=int(contact_capacity or max(16 * B, 64)), warn=bool(check))
         out.check_params()
         return out
@@ -426,7 +429,8 @@ class SmoothBodyContact:
     force f_n = k d sp(1 - alpha v_n) with sp a smooth max(., 0) (Hunt-Crossley damping
     ``damping`` alpha [s/m] proportional to the penetration: the force starts from zero
     at first touch, with no switch), friction -mu f_n v_t / sqrt(|v_t|^2 + slip^2).
-    stiffness k [N/m] per contact point. Equal and opposite on the other body. The set of
+    stiffness k [N/m] per contact point. Equal and opposite on the other body. Distances
+    are the exact signed distances (no tie-break, no extra sample points). The set of
     contacts comes from the broad phase and ``margin`` (piecewise constant in the state:
     forces of points beyond the margin are below k s exp(-margin / s)).
     """
@@ -457,7 +461,7 @@ class SmoothBodyContact:
         f = lambda x: jnp.asarray(x, dtype)
         out = cls(shapes=shapes, colliders=colliders, stiffness=f(stiffness), damping=f(damping),
                   friction=f(friction), smoothing=f(smoothing), slip=f(slip), margin=f(margin),
-                  pair_capacity=int(pair_capacity or max(4 * B, 1)), window=int(window),
+                  pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
                   contact_capacity=int(contact_capacity or max(16 * B, 64)))
         _check_common(out, "SmoothBodyContact")
         V.check_scalar_positive("SmoothBodyContact.stiffness", stiffness)
