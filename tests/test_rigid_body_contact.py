@@ -217,5 +217,5 @@ def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
     np.testing.assert_allclose(P, P0 + np.outer(t, [0.0, -G * M, 0.0]), atol=1e-10)
     free_fall = -G * 1.0 * t
     assert (free_fall - Pb[:, 1]).max() > 0.03                   # the box was pushed down by the cloth
-    assert g.min() > -0.01 and g[-1] < 0.01                   # resting on it, not through it
+    assert -0.005 < g.min() < 0.01                               # it touched, never a particle radius inside
     assert spin.max() < 1e-9                                     # symmetric drop: no torque

@@ -58,7 +58,7 @@ def _rollout(scene, state, steps, every):
     return jax.jit(run)
 
 
-def _time(name, scene, state, steps, every, repeats=2):
+def _time(name, scene, state, steps, every, repeats=1):
     f = _rollout(scene, state, steps, every)
     log(f"contact: {name} ({scene.num_bodies} bodies, {steps} steps)")
     compile_s, wall, (frames, final) = best_time(f, scene, state, repeats=repeats)

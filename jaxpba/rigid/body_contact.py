@@ -307,8 +307,8 @@ class BodyContact:
     recovery_speed: jnp.ndarray = 1.0
     slop: jnp.ndarray = 1e-4
     margin: jnp.ndarray = 0.01
-    iterations: int = struct.static_field(default=30)
-    push_iterations: int = struct.static_field(default=20)
+    iterations: int = struct.static_field(default=20)
+    push_iterations: int = struct.static_field(default=10)
     pair_capacity: int = struct.static_field(default=64)
     window: int = struct.static_field(default=16)
     contact_capacity: int = struct.static_field(default=512)
@@ -316,8 +316,8 @@ class BodyContact:
 
     @classmethod
     def create(cls, bodies: Sequence, *, colliders=None, restitution=0.0, friction=0.5, bounce_speed=0.2,
-               correction=0.2, recovery_speed=1.0, slop=1e-4, margin=0.01, iterations: int = 30,
-               push_iterations: int = 20, pair_capacity=None, window: int = 16, contact_capacity=None,
+               correction=0.2, recovery_speed=1.0, slop=1e-4, margin=0.01, iterations: int = 20,
+               push_iterations: int = 10, pair_capacity=None, window: int = 16, contact_capacity=None,
                check: bool = False, dtype=None) -> "BodyContact":
         """Contact for ``bodies`` (the list given to ``RigidScene.create``, or a ShapeSet).
 
