@@ -44,8 +44,10 @@ def test_taylor_green_energy_decay_implicit_viscosity():
     np.testing.assert_allclose(e1 / e0, (1 / (1 - dt * nu * lam)) ** (2 * steps), rtol=2e-3)
     np.testing.assert_allclose(e1 / e0, np.exp(-4 * nu * dt * steps), rtol=0.05)
     explicit = s.replace(viscosity_mode="explicit")
-    with pytest.warns(fl.CFLWarning):
-        jax.eval_shape(lambda: explicit.step(st, dt, "euler"))  # warns at trace time
+    with pytest.warns(fl.CFLWarning, match="stability limit"):  # simulate's preflight, before tracing
+        explicit.preflight(st, dt, integrator="explicit_euler")
+    with pytest.raises(ValueError, match="stability limit"):
+        jaxpba.simulate(explicit, st, dt, steps, check=True)
 
 
 def test_lid_driven_cavity_steady_state_matches_ghia():
@@ -143,13 +145,13 @@ def test_tracers_uniform_flow_exact_and_particle_terminal_velocity():
 
 def test_vorticity_confinement_strengthens_vortices():
     s = fl.FluidScene.create((16, 16), size=1.0, bc="wall", viscosity=1e-3, advection="semi_lagrangian",
-                             dtype=jnp.float64)
+                             effects=[fl.VorticityConfinement.create(0.0)], dtype=jnp.float64)
     rng = np.random.default_rng(5)
     st = s.initial_state(tuple(rng.normal(size=s.shape) * 0.2 for _ in range(2)))
     run = jax.jit(lambda sc: jaxpba.simulate(sc, st, 0.01, 30, save_every=30).final)  # one compile
     ens = []
     for eps in (0.0, 0.5):
-        sc = s.replace(confinement=jnp.asarray(eps))
+        sc = s.replace(effects=(fl.VorticityConfinement.create(eps),))
         f = run(sc)
         ens.append(float(jnp.sum(sc.vorticity(f.velocity) ** 2)))
     assert ens[1] > 1.05 * ens[0]

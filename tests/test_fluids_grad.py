@@ -23,7 +23,7 @@ def problem():
     target = np.exp(-((x - 0.7) ** 2 + (y - 0.6) ** 2) / 0.02)
 
     def loss(force):
-        sc = s.replace(force=force)
+        sc = s.replace(effects=s.effects[:1] + (fl.ForceField(force=tuple(force)),))
         traj = jaxpba.simulate(sc, st, 0.01, 100, save_every=10, checkpoint=True,
                                save=lambda q: q.scalars["temperature"])
         return jnp.sum((traj.final.scalars["temperature"] - target) ** 2) / N ** 2

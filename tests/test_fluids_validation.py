@@ -10,7 +10,8 @@ C = fl.FluidScene.create
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(shape=(3, 8)), r"shape\[0\]: need at least 4 cells, got 3"),
+    (dict(shape=(2, 8)), r"shape\[0\]: need at least 3 cells, got 2"),
+    (dict(shape=(8.5, 8)), r"shape\[0\]: must be an integer number of cells, got 8.5"),
     (dict(shape=(8,)), r"shape: expected 2 or 3 axes"),
     (dict(shape=(8, 8), viscosity=-1e-3), r"viscosity: must be >= 0, got -0.001"),
     (dict(shape=(8, 8), density=0.0), r"density: must be finite and > 0"),
@@ -48,5 +49,5 @@ def test_state_and_dt_rejected():
     with pytest.raises(ValueError, match=r"dt: must be finite and > 0"):
         fl.check_cfl(s, st, -1.0)
     sb = C((8, 8), bc="wall", buoyancy=(0.1, 1.0))
-    with pytest.raises(ValueError, match=r"scalars: buoyancy needs"):
+    with pytest.raises(ValueError, match=r"effects\[0\] \(buoyancy\): needs a .density. and/or .temperature. scalar"):
         sb.initial_state()

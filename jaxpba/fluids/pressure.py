@@ -9,8 +9,8 @@ Solves ``A phi = div u*`` with ``A`` the cell-centred Laplacian over fluid cells
   Laplacian with Neumann walls). Not jax-cfd's dense eigendecomposition.
 * Obstacles: conjugate gradients on the masked Laplacian, preconditioned by the
   transform solve of the obstacle-free box (a few tens of iterations).
-Both are linear and differentiable (CG via ``cg.solve_spd``, whose adjoint is
-another CG solve).
+Both are linear and differentiable (CG via :func:`jaxpba.linalg.solve_spd`, whose
+adjoint is another CG solve).
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .boundaries import Boundary, pad_scalar, pad_mask, shifted, free_face_mask
-from .cg import solve_spd
+from ..linalg import solve_spd
 from .operators import divergence
 
 __all__ = ["transform_poisson_solve", "masked_laplacian", "solve_pressure", "project"]
@@ -136,7 +136,8 @@ def solve_pressure(bd: Boundary, rhs, *, tol=None, maxiter=200):
         z = -transform_poisson_solve(bd, r * fluid) * fluid
         return z - fluid * jnp.sum(z) / nfluid
 
-    return solve_spd(A, -b, x0=-M(b), M=M, tol=tol, maxiter=maxiter)
+    phi, _ = solve_spd(A, -b, M, x0=-M(b), tol=tol, maxiter=maxiter)  # CGInfo dropped
+    return phi
 
 
 def project(bd: Boundary, velocity, *, tol=None, maxiter=200):

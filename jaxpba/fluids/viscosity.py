@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .cg import solve_spd
+from ..linalg import solve_spd
 from .boundaries import Boundary, free_face_mask
 from .operators import velocity_laplacian
 
@@ -37,4 +37,5 @@ def implicit_viscosity(bd: Boundary, velocity, nu, dt, *, tol=None, maxiter=200)
 
     if tol is None:
         tol = 1e-12 if dtype == jnp.float64 else 1e-6
-    return solve_spd(op, rhs, x0=velocity, tol=tol, maxiter=maxiter)
+    u, _ = solve_spd(op, rhs, x0=velocity, tol=tol, maxiter=maxiter)  # CGInfo dropped
+    return u
