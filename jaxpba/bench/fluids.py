@@ -23,7 +23,6 @@ import numpy as np
 import jaxpba
 import jaxpba.fluids as fl
 from jaxpba.fluids import compat
-from jaxpba.fluids.cfl import diffusive_dt_limit
 
 from .common import best_time, log, out_dir, peak_rss_mb, report
 
@@ -99,13 +98,14 @@ def work_precision(ns, dts_per_n, T=0.5):
     recs = []
     jax.config.update("jax_enable_x64", True)
     try:
-        for adv, integ in (("central", "rk2"), ("van_leer", "euler"), ("maccormack", "euler")):
+        for adv, integ in (("central", "rk2"), ("central", "rk4"), ("van_leer", "explicit_euler"),
+                           ("maccormack", "explicit_euler")):
             for n in ns:
                 for c in dts_per_n:
                     s = fl.taylor_green_scene(n, viscosity=0.1, advection=adv, dtype=jnp.float64)
                     st = s.initial_state(fl.taylor_green_velocity(s))
-                    # Courant number c, capped by the explicit-viscosity limit
-                    dt = min(c * s.boundary.step[0], 0.9 * diffusive_dt_limit(s.boundary.step, 0.1))
+                    # Courant number c, capped by the scheme's stability limit (advection + viscosity)
+                    dt = min(c * s.boundary.step[0], 0.9 / fl.stability_rate(s, st.velocity, integrator=integ))
                     steps = max(1, int(round(T / dt)))
                     dt = T / steps
                     fn = jax.jit(lambda st, s=s, dt=dt, steps=steps, integ=integ: jaxpba.simulate(

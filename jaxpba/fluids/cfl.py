@@ -17,8 +17,8 @@ largest eigenvalue ``4 sum_k 1/h_k^2``). With the Courant rate
 * ``semi_lagrangian``, ``maccormack``: advection is stable at any Courant number;
   ``R = d`` (explicit viscosity).
 
-:func:`stable_dt` returns ``1 / (a / cfl + R / safety)`` for the flux and Lagrangian
-schemes (provably inside both limits for ``cfl <= 1``, ``safety <= 1``) and
+:func:`stable_dt` returns ``1 / (a / cfl + d / safety)`` for the flux and Lagrangian
+schemes (inside ``dt R <= 1`` for ``cfl <= 1``, ``safety <= 1``) and
 ``1 / max(a / cfl, R / safety)`` for central; :func:`check_cfl` reports the Courant
 number of a fixed dt and warns (or raises) when ``dt R > 1`` or the Courant number
 exceeds the scheme's advective limit. Speeds are the state's and those the
@@ -71,6 +71,7 @@ def component_speeds(scene, velocity=None, max_speed=None):
 
 def courant_number(scene, velocity, dt):
     """``dt * sum_k max|u_k| / h_k`` (dimensionless), with the boundaries' speeds."""
+    velocity = getattr(velocity, "velocity", velocity)
     s = component_speeds(scene, velocity)
     return dt * sum(s[k] / h for k, h in enumerate(scene.boundary.step))
 
@@ -90,7 +91,7 @@ def _name(integrator):
 
 
 def _rates(scene, speeds, integrator):
-    """(Courant rate a, stability rate R) in 1/s (host floats)."""
+    """(Courant rate a, diffusion rate d, stability rate R) in 1/s (host floats)."""
     step = scene.boundary.step
     s = np.asarray(speeds, float)
     a = float(sum(si / h for si, h in zip(s, step)))
@@ -99,20 +100,21 @@ def _rates(scene, speeds, integrator):
     adv = scene.advection
     integ = _name(integrator) or _name(scene.default_integrator)
     if adv in LAGRANGIAN:
-        return a, d
+        return a, d, d
     if adv == "central":
         if integ == "rk4":
-            return a, (a + 2.0 * d) / RK4_DIAMOND
+            return a, d, (a + 2.0 * d) / RK4_DIAMOND
         u2 = float(np.sum(s ** 2))
         if u2 == 0:
-            return a, d
-        return a, (float("inf") if nu == 0 else u2 / (2.0 * nu)) + d
-    return a, a + d
+            return a, d, d
+        return a, d, (float("inf") if nu == 0 else u2 / (2.0 * nu)) + d
+    return a, d, a + d
 
 
-def stability_rate(scene, velocity=None, *, max_speed=None, integrator=None) -> float:
+def stability_rate(scene, state_or_velocity=None, *, max_speed=None, integrator=None) -> float:
     """``R`` (1/s): the scheme is stable for ``dt <= 1 / R`` (see the module docstring)."""
-    return _rates(scene, component_speeds(scene, velocity, max_speed), integrator)[1]
+    velocity = getattr(state_or_velocity, "velocity", state_or_velocity)
+    return _rates(scene, component_speeds(scene, velocity, max_speed), integrator)[2]
 
 
 def courant_limit(scene, integrator=None) -> float:
@@ -148,12 +150,13 @@ def stable_dt(scene, state_or_velocity=None, cfl=None, max_speed=None, *, integr
         raise ValueError(f"cfl: must be finite and > 0, got {cfl}")
     if not (0 < safety <= 1):
         raise ValueError(f"safety: must be in (0, 1], got {safety}")
-    a, R = _rates(scene, component_speeds(scene, vel, max_speed), integrator)
+    a, d, R = _rates(scene, component_speeds(scene, vel, max_speed), integrator)
     if not np.isfinite(R):
         raise ValueError(f"stable_dt: advection='central' with integrator "
                          f"{_name(integrator) or scene.default_integrator!r} is unstable without viscosity "
                          "at any dt; use integrator='rk4', advection='van_leer', or add viscosity")
-    inv = max(a / cfl, R / safety) if scene.advection == "central" else a / cfl + R / safety
+    # flux / Lagrangian: the rates add (dt (a + d) <= 1 for cfl <= 1); central: R is the whole limit
+    inv = max(a / cfl, R / safety) if scene.advection == "central" else a / cfl + d / safety
     if inv <= 0:
         raise ValueError("stable_dt: fluid at rest with no viscosity limit; pass max_speed")
     return 1.0 / inv
@@ -174,7 +177,7 @@ def check_cfl(scene, state_or_velocity, dt, *, cfl=None, action="warn", integrat
         raise ValueError(f"action: must be 'warn', 'error' or 'ignore', got {action!r}")
     vel = getattr(state_or_velocity, "velocity", state_or_velocity)
     speeds = component_speeds(scene, vel)
-    a, R = _rates(scene, speeds, integrator)
+    a, _, R = _rates(scene, speeds, integrator)
     c = dtv * a
     limit = courant_limit(scene, integrator) if cfl is None else float(cfl)
     integ = _name(integrator) or scene.default_integrator
