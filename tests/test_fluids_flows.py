@@ -118,8 +118,11 @@ def test_tracers_and_massive_particles_stay_in_box(smoke_run):
     x = np.asarray(traj.final.tracers)
     assert np.all(np.isfinite(x)) and x.min() >= 0 and x[:, 0].max() <= 1.0 and x[:, 1].max() <= 4 / 3
     assert np.abs(x - np.asarray(st.tracers)).max() > 0.05  # they moved with the plume
-    p = traj.final.particles
-    assert np.all(np.isfinite(np.asarray(p.v)))
+    # massive particles (terminal fall speed g tau = 0.98 m/s, faster than the plume) settle
+    # on the floor within 1 s and come to rest there (no-slip: the fluid at the floor is still)
+    py = np.asarray(traj.frames.particles.x)[:, :, 1]
+    assert py[0].min() > 0.05 and np.all(py[1:] == 0.0)
+    np.testing.assert_allclose(np.asarray(traj.final.particles.v), 0.0, atol=1e-9)
 
 
 def test_tracers_uniform_flow_exact_and_particle_terminal_velocity():
@@ -165,10 +168,13 @@ def test_adaptive_cfl_and_helpers():
     dts = np.diff(np.asarray(traj.times))
     np.testing.assert_array_less(dts, 0.25 * h / 3.0)  # limited by the CFL, not 1 s
     assert np.all(dts > 0)
-    dt = fl.stable_dt(s.replace(max_cfl=None), st)
-    assert 0.0 < dt <= 0.5 * h / 4.0 + 1e-12
-    c = fl.check_cfl(s, st, dt)
-    assert c <= 0.5 + 1e-12
+    fixed = s.replace(max_cfl=None)
+    dt = fl.stable_dt(fixed, st)
+    a = sum(float(jnp.abs(u).max()) for u in st.velocity) / h  # Courant rate (1/s)
+    d = 2 * 1e-3 * 2 / h ** 2  # diffusion rate (1/s)
+    assert dt == pytest.approx(1.0 / (a / 0.5 + d / 0.9), rel=1e-12)  # flux scheme: the rates add
+    c = fl.check_cfl(fixed, st, dt)
+    assert c == pytest.approx(a * dt, rel=1e-12) and 0.49 < c < 0.5
     with pytest.raises(fl.CFLError, match="Courant number"):
         fl.check_cfl(s, st, 10 * dt, action="error")
     with pytest.warns(fl.CFLWarning):

@@ -108,8 +108,14 @@ def test_3d_box_lid():
     u = traj.final.velocity
     assert np.abs(np.asarray(s.divergence(u))).max() < 1e-10
     assert 0.2 < float(jnp.abs(u[0]).max()) < 2.0
-    w = s.vorticity(u)
-    assert len(w) == 3 and w[1].shape == (8, 8, 8)
+    # the lid drives along x: the flow is mirror-symmetric about y = 1/2 (u, w even, v odd;
+    # v's faces j <-> n-2-j, the last one the wall), and so are the vorticity components
+    un, vn, wn = (np.asarray(a) for a in u)
+    assert np.abs(un - un[:, ::-1]).max() < 1e-12 and np.abs(wn - wn[:, ::-1]).max() < 1e-12
+    assert np.abs(vn[:, :-1] + vn[:, :-1][:, ::-1]).max() < 1e-12 and np.all(vn[:, -1] == 0)
+    om = [np.asarray(c) for c in s.vorticity(u)]
+    assert np.abs(om[0] + om[0][:, ::-1]).max() < 1e-12 and np.abs(om[2] + om[2][:, ::-1]).max() < 1e-12
+    assert np.abs(om[1] - om[1][:, ::-1]).max() < 1e-12 and np.abs(om[1]).max() > 0.5  # the lid's shear
     # 3D obstacle (sphere): PCG projection of a random field
     so = fl.FluidScene.create((8, 8, 8), size=1.0, bc=("wall", "periodic", "wall"), dtype=jnp.float64,
                               obstacle_sdf=lambda x, y, z: np.sqrt((x - .5) ** 2 + (y - .5) ** 2 + (z - .4) ** 2) - .25)

@@ -43,6 +43,10 @@ def test_state_and_dt_rejected():
         s.initial_state((bad, np.zeros((8, 8))))
     with pytest.raises(ValueError, match=r"tracers: expected shape \(\*, 2\)"):
         s.initial_state(tracers=np.zeros((5, 3)))
+    with pytest.raises(ValueError, match=r"tracers\[1\]: position \[1.5, 0.2\] is outside the domain"):
+        s.initial_state(tracers=np.array([[0.5, 0.5], [1.5, 0.2], [-1.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"particles\.x\[0\]: position \[0.5, -0.1\] is outside"):
+        s.initial_state(particles=np.array([[0.5, -0.1]]))
     st = s.initial_state()
     with pytest.raises(ValueError, match=r"dt: must be finite and > 0"):
         jaxpba.simulate(s, st, 0.0, 3)
@@ -51,3 +55,14 @@ def test_state_and_dt_rejected():
     sb = C((8, 8), bc="wall", buoyancy=(0.1, 1.0))
     with pytest.raises(ValueError, match=r"effects\[0\] \(buoyancy\): needs a .density. and/or .temperature. scalar"):
         sb.initial_state()
+
+
+def test_smallest_grid_runs():
+    """Three cells per axis is the smallest grid the stencils support: a lid-driven 3 x 4
+    box stays divergence-free and moves."""
+    s = C((3, 4), bc="wall", wall_velocity={"y+": (1.0, 0.0)}, viscosity=0.1, dtype=jnp.float64)
+    traj = jaxpba.simulate(s, s.initial_state(), 0.01, 5, save_every=5, check=True)
+    u = traj.final.velocity
+    assert np.abs(np.asarray(s.divergence(u))).max() < 1e-12
+    assert float(jnp.abs(u[0]).max()) > 0.05
+    assert C((8.0, 8)).shape == (8, 8) and C(np.array([8, 8])).shape == (8, 8)
