@@ -28,7 +28,7 @@ __all__ = [
     "GroundPlane", "SphereCollider", "PenaltyContact",
     "ExplicitEuler", "SymplecticEuler", "VelocityVerlet", "RK4", "ImplicitEuler",
     "kinetic_energy", "linear_momentum", "angular_momentum", "energy_report", "diagnostics",
-    "cloth", "cloth_positions", "chain",
+    "cloth", "cloth_positions", "chain", "enable_compilation_cache",
 ]
 
 _SUBPACKAGES = ("rigid", "fem", "fluids", "viz", "io", "fit", "ensemble", "gradcheck", "bench")
@@ -40,3 +40,23 @@ def __getattr__(name):
         import importlib
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def enable_compilation_cache(path=None, *, min_compile_time_s: float = 0.5) -> str:
+    """Opt in to JAX's persistent compilation cache (compiled programs saved on disk).
+
+    A later process (a new notebook kernel, the next script run) that compiles the same
+    program loads it from ``path`` instead of compiling again. ``path`` defaults to
+    ``$JAXPBA_CACHE`` or ``~/.cache/jaxpba/xla``. Only programs that took at least
+    ``min_compile_time_s`` to compile are stored. Returns the folder used.
+    """
+    import os
+    from pathlib import Path
+
+    import jax
+    folder = Path(path or os.environ.get("JAXPBA_CACHE") or Path.home() / ".cache" / "jaxpba" / "xla")
+    folder.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return str(folder)

@@ -1,0 +1,144 @@
+"""Time to first result: ``python -m jaxpba.bench compile [--cases a,b] [--cache DIR]``.
+
+For each family, the seconds from a cold call to its first value: tracing, lowering and
+XLA compilation of a forward rollout and of value-and-grad of a representative fit,
+measured separately (``lower`` + ``compile``), plus the first run. Budgets on the
+2-core CPU this project targets (issue 12): one-box rigid throw value-and-grad < 5 s;
+FEM beam rollout with Rayleigh damping < 10 s; implicit FEM rollout < 10 s; cloth
+32 x 32 gradient < 5 s.
+
+``--cache DIR`` turns on JAX's persistent compilation cache
+(:func:`jaxpba.enable_compilation_cache`) and also reports the same measurement in a
+second, fresh process that finds the cache filled (the time a user pays when they
+start a new notebook kernel).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .common import log, report
+
+CASES = ("cloth_grad", "rigid_throw", "fem_rayleigh", "fem_implicit")
+BUDGET_S = {"cloth_grad": 5.0, "rigid_throw": 5.0, "fem_rayleigh": 10.0, "fem_implicit": 10.0}
+
+
+def _cloth_grad():
+    import jaxpba as jp
+    scene = jp.cloth(32)
+    st = scene.initial_state()
+
+    def loss(ks, scene, st):
+        s = scene.replace(effects=(scene.effects[0].replace(ks=tuple(k * ks for k in scene.effects[0].ks)),)
+                          + scene.effects[1:])
+        tr = jp.simulate(s, st, 1e-4, 200, save_every=20, checkpoint=True)
+        return jnp.mean(tr.frames.x[:, :, 1])
+
+    fwd = lambda ks, scene, st: loss(ks, scene, st)
+    return fwd, jax.value_and_grad(loss), (jnp.asarray(1.0, scene.positions.dtype), scene, st)
+
+
+def _rigid_throw():
+    import jaxpba as jp
+    import jaxpba.rigid as rb
+    create = getattr(rb.RigidScene, "create", None) or rb.make_scene
+    contact = rb.ImpulseContact.create((jp.Plane.create(),), restitution=0.3, friction=0.5) \
+        if hasattr(rb.ImpulseContact, "create") else rb.ImpulseContact((jp.Plane.create(),), restitution=0.3, friction=0.5)
+    scene = create([rb.box((0.2, 0.4, 0.6), density=500.0)], effects=[jp.Gravity.create()], contact=contact)
+
+    def loss(v0, scene):
+        st = scene.initial_state(x=jnp.asarray([[0.0, 1.0, 0.0]], v0.dtype), v=v0[None],
+                                 omega=jnp.asarray([[1.0, 2.0, 0.0]], v0.dtype))
+        tr = jp.simulate(scene, st, 1e-3, 750, save_every=25, checkpoint=True)
+        return jnp.sum(tr.final.x[0] ** 2)
+
+    v0 = jnp.asarray([1.0, 2.0, 0.0], scene.mass.dtype)
+    return loss, jax.value_and_grad(loss), (v0, scene)
+
+
+def _fem_beam(implicit: bool):
+    import jaxpba as jp
+    import jaxpba.fem as fem
+    mesh = fem.beam(1, 1.0, 0.125)                 # 8 x 1 x 1 cells, 48 tetrahedra
+    rest = np.asarray(mesh.rest)
+    pinned = np.flatnonzero(rest[:, 0] < 1e-9)
+    mass = fem.lumped_mass(mesh, 100.0)
+    el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=1e5, poisson=0.3, density=100.0)
+    effects = [jp.Gravity.create(), el]
+    if not implicit:
+        effects.append(fem.RayleighDamping.create(el, mass, alpha=2.0, beta=0.0))
+    scene = jp.Scene.create(mesh.embed(), mass=mass, pinned=pinned, effects=effects)
+    integ = "implicit_euler" if implicit else "symplectic_euler"
+    steps, dt = (10, 1e-2) if implicit else (200, 5e-4)
+
+    def loss(E, scene):
+        e = scene.effects[1]
+        s = scene.replace(effects=scene.effects[:1] + (e.replace(material=e.material.replace(youngs=E)),)
+                          + scene.effects[2:])
+        tr = jp.simulate(s, s.initial_state(), dt, steps, integrator=integ, save_every=steps)
+        return jnp.mean(tr.final.x[:, 1])
+
+    return loss, jax.value_and_grad(loss), (jnp.asarray(1e5, scene.positions.dtype), scene)
+
+
+BUILDERS = {"cloth_grad": _cloth_grad, "rigid_throw": _rigid_throw,
+            "fem_rayleigh": lambda: _fem_beam(False), "fem_implicit": lambda: _fem_beam(True)}
+
+
+def _timed_compile(fn, args):
+    t0 = time.perf_counter()
+    lowered = jax.jit(fn).lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    t3 = time.perf_counter()
+    return {"trace_lower_s": t1 - t0, "compile_s": t2 - t1, "first_run_s": t3 - t2, "total_s": t3 - t0}
+
+
+def measure(case: str):
+    fwd, vg, args = BUILDERS[case]()
+    rec = {"case": case, "budget_value_and_grad_s": BUDGET_S[case]}
+    rec["forward"] = _timed_compile(fwd, args)
+    rec["value_and_grad"] = _timed_compile(vg, args)
+    rec["within_budget"] = rec["value_and_grad"]["total_s"] < BUDGET_S[case]
+    log(case, f"forward {rec['forward']['total_s']:.2f} s, value_and_grad {rec['value_and_grad']['total_s']:.2f} s")
+    return rec
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m jaxpba.bench compile")
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cache", default=None, help="enable the persistent compilation cache in DIR and "
+                                                   "also measure a second process")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    cases = [c for c in args.cases.split(",") if c]
+    for c in cases:
+        if c not in BUILDERS:
+            raise SystemExit(f"unknown case {c!r}; choose from {CASES}")
+    if args.cache:
+        import jaxpba as jp
+        jp.enable_compilation_cache(args.cache)
+    results = [measure(c) for c in cases]
+    if args.child:
+        return {"results": results}
+    extra = {}
+    if args.cache:
+        cmd = [sys.executable, "-m", "jaxpba.bench", "compile", "--cases", ",".join(cases), "--cache", args.cache,
+               "--child"]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ), check=True).stdout
+        second = json.loads(out)["results"]
+        extra["second_process"] = second
+        for r, s in zip(results, second):
+            r["second_process_value_and_grad_s"] = s["value_and_grad"]["total_s"]
+    return report("compile", results, **extra)
