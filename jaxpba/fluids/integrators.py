@@ -45,6 +45,10 @@ class Heun(Integrator):
     name = "rk2"
     order = 2
 
+    def advance(self, system, x, v, t, dt):
+        raise ValueError("integrator: 'rk2' (Heun over the projected stage) is a fluid integrator; "
+                         "use 'rk4' or 'verlet' for second-order (x, v) systems")
+
     def fluid_advance(self, stage, y, t, dt):
         y1 = stage(y, t, dt)
         y2 = stage(y1, t + dt, dt)
