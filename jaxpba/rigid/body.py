@@ -48,6 +48,9 @@ def custom(mass, inertia, points=None, radius=0.0, com=None) -> RigidBody:
     """A body from given mass (kg) and body-frame inertia (3, 3) about the centre of mass;
     contact ``points`` (K, 3) (default: none, a single point at the centre with ``radius``)."""
     pts = np.zeros((1, 3)) if points is None else points
+    V.check_shape("points", pts, (None, 3))
+    if V.shape_of(pts)[0] == 0:
+        raise ValueError("points: no contact points (give at least one, or None for the centre)")
     return RigidBody(mass=_f(mass), inertia=_f(inertia), points=_f(pts), radius=_f(radius),
                      com=_f(np.zeros(3) if com is None else com))
 
@@ -75,7 +78,9 @@ def capsule(radius, height, *, density=None, mass=None) -> RigidBody:
 
 
 def cylinder(radius, height, *, density=None, mass=None, segments: int = 16) -> RigidBody:
-    """Solid cylinder along z; contact: ``segments`` points on each rim (polygonal rims)."""
+    """Solid cylinder along z; contact: ``segments`` (>= 3) points on each rim (polygonal rims)."""
+    if isinstance(segments, bool) or not float(segments).is_integer() or int(segments) < 3:
+        raise ValueError(f"segments: must be an integer >= 3 (points per rim), got {segments!r}")
     p = M.cylinder_properties(radius, height, density=density, mass=mass)
     a = 2 * math.pi * np.arange(int(segments)) / int(segments)
     ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)

@@ -1,17 +1,24 @@
 """Contact of rigid bodies with static colliders (ground planes, spheres).
 
 Each body carries sphere-swept contact points (object space ``points`` (B, K, 3),
-``radius`` (B,)). A collider gives, for world points p (..., 3), a signed gap (m,
-positive outside, the body radius subtracted by the caller) and the outward normal.
+``radius`` (B,)). Colliders are the shared shapes :class:`jaxpba.geometry.Plane` and
+:class:`~jaxpba.geometry.Sphere` (``jp.Plane.create(normal, offset)``,
+``jp.Sphere.create(center, radius)``; ``rb.Plane`` is the same class): for world points
+p (..., 3) a signed distance (m, positive outside; the body radius is subtracted here)
+and the outward normal.
 
 Two models:
 
 * :class:`ImpulseContact` (non-smooth; set as ``RigidScene.contact``): after the force
   kick, projected Gauss-Seidel sequential impulses with accumulated clamping solve
   non-penetration (speculative: a separated point may approach by at most gap/dt in one
-  step, so bodies neither sink nor need position correction), Newton restitution above
-  a speed threshold and Coulomb friction (disk cone). Works for the kick-drift
-  integrators (``symplectic_euler``, ``stable``, ``explicit``).
+  step), Newton restitution above a speed threshold and Coulomb friction (disk cone).
+  Penetration (a body started inside, or rotation within a step) is removed by *split
+  impulses*: a second, position-only solve gives pseudo-velocities that close a fraction
+  ``correction`` of the depth per step, at most ``recovery_speed``, and move the pose
+  in the drift without entering the momenta, so resolving penetration adds no energy.
+  Works for the kick-drift integrators (``implicit_midpoint``, ``symplectic_euler``,
+  ``explicit_gyroscopic``).
 * :class:`PenaltyContact` (smooth; an effect): a spring-damper force on a softplus of the
   penetration with a regularised Coulomb friction, damping chosen from the restitution
   coefficient. Every integrator; finite, useful gradients.
@@ -19,6 +26,7 @@ Two models:
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Tuple
 
 import jax
@@ -27,62 +35,34 @@ import numpy as np
 
 from .. import struct
 from .. import validate as V
+from ..geometry import Plane, Sphere, is_shape
+from ..springs import safe_norm
 from .state import Kinematics, point_velocities
 
-__all__ = ["Plane", "SphereCollider", "ImpulseContact", "PenaltyContact", "contact_points",
-           "restitution_damping_ratio"]
+__all__ = ["Plane", "Sphere", "SphereCollider", "ImpulseContact", "PenaltyContact", "contact_points",
+           "check_colliders", "restitution_damping_ratio"]
 
 
-def _safe_norm(d, axis=-1, keepdims=False):
-    d2 = jnp.sum(d * d, axis=axis, keepdims=keepdims)
-    pos = d2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
+def SphereCollider(center, radius) -> Sphere:
+    """Deprecated: a static sphere collider is the shared :class:`jaxpba.geometry.Sphere`
+    (``jp.Sphere.create(center, radius)``); this factory returns one."""
+    warnings.warn("rb.SphereCollider is deprecated; use jaxpba.Sphere.create(center, radius)", DeprecationWarning,
+                  stacklevel=2)
+    return Sphere.create(center, radius)
 
 
-@struct.dataclass
-class Plane:
-    """Half-space ``n . p >= offset`` (a ground plane by default: y >= 0, y up as in
-    the particle core).
-
-    normal: (3,) outward unit normal; offset: () m.
-    """
-
-    normal: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, 1.0, 0.0]))
-    offset: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
-
-    def check(self, num_bodies=None):
-        """Validate parameters (host side; called by the scene builder)."""
-        V.check_shape("Plane.normal", self.normal, (3,))
-        V.check_finite("Plane.normal", self.normal)
-        if not V.is_tracer(self.normal) and not np.linalg.norm(np.asarray(self.normal)) > 0:
-            raise ValueError("Plane.normal: must be non-zero")
-
-    def distance(self, p) -> Tuple[jnp.ndarray, jnp.ndarray]:
-        """Signed distance (...,) and outward normal (..., 3) of points p (..., 3)."""
-        n = self.normal / jnp.sqrt(jnp.sum(self.normal ** 2))
-        n = jnp.broadcast_to(n.astype(p.dtype), p.shape)
-        return jnp.sum(p * n, axis=-1) - jnp.asarray(self.offset, p.dtype), n
-
-
-@struct.dataclass
-class SphereCollider:
-    """Solid static sphere: center (3,) m, radius () m; bodies are kept outside."""
-
-    center: jnp.ndarray
-    radius: jnp.ndarray
-
-    def check(self, num_bodies=None):
-        """Validate parameters (host side; called by the scene builder)."""
-        V.check_shape("SphereCollider.center", self.center, (3,))
-        V.check_finite("SphereCollider.center", self.center)
-        V.check_scalar_positive("SphereCollider.radius", self.radius)
-
-    def distance(self, p):
-        d = p - jnp.asarray(self.center, p.dtype)
-        dist = _safe_norm(d)
-        n = jnp.where(dist[..., None] > 0, d / jnp.where(dist > 0, dist, 1.0)[..., None],
-                      jnp.asarray([0.0, 1.0, 0.0], p.dtype))
-        return dist - jnp.asarray(self.radius, p.dtype), n
+def check_colliders(name: str, colliders) -> tuple:
+    """Validate a collider tuple (host side): each is a :class:`jaxpba.geometry.Shape`
+    (``jp.Plane``, ``jp.Sphere``) or any object with ``distance(p) -> (phi, n)`` (the
+    particle core's ``GroundPlane`` / ``SphereCollider``: only their geometry is used)."""
+    colliders = tuple(colliders)
+    for k, c in enumerate(colliders):
+        nm = f"{name}[{k}]"
+        if not callable(getattr(c, "distance", None)):
+            raise ValueError(f"{nm}: not a collider ({type(c).__name__}); needs distance(p) -> (phi, n)")
+        if is_shape(c):
+            c.check(nm)
+    return colliders
 
 
 def contact_points(scene, state, kin: Kinematics, colliders):
@@ -120,16 +100,20 @@ def _eff_mass(minv, Iinv, r, d):
     return minv + jnp.einsum("ni,ij,nj->n", rd, Iinv, rd)
 
 
-def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, iters):
-    """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,)."""
+def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, iters):
+    """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
+
+    Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
+    (dv, dw) of the split impulse (penetrating points only)."""
     t1, t2 = _tangents(n)
     kn = 1.0 / _eff_mass(minv, Iinv, r, n)
     k1 = 1.0 / _eff_mass(minv, Iinv, r, t1)
     k2 = 1.0 / _eff_mass(minv, Iinv, r, t2)
     vn0 = jnp.sum(n * (v + jnp.cross(w, r)), axis=-1)
-    target = jnp.where(gap >= 0, -gap / dt, -beta * gap / dt)
+    target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
+    push_target = jnp.where(gap < 0, jnp.minimum(-beta * gap / dt, vmax), 0.0)
     N = gap.shape[0]
 
     def point(v, w, ln_k, lt_k, k):
@@ -141,7 +125,7 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, iters):
         w = w + Iinv @ jnp.cross(rk, nk) * d
         vc = v + jnp.cross(w, rk)
         lt_new = lt_k - jnp.stack([k1[k] * (vc @ t1[k]), k2[k] * (vc @ t2[k])])
-        mag = _safe_norm(lt_new)
+        mag = safe_norm(lt_new)
         lim = mu * lnew
         lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
         dlt = lt_new - lt_k
@@ -150,31 +134,54 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, iters):
         w = w + Iinv @ jnp.cross(rk, imp)
         return v, w, lnew, lt_new
 
+    def push(dv, dw, lp_k, k):
+        rk, nk = r[k], n[k]
+        vc = dv + jnp.cross(dw, rk)
+        lnew = jnp.where((mask[k] > 0) & (gap[k] < 0), jnp.maximum(lp_k + kn[k] * (push_target[k] - vc @ nk), 0.0),
+                         0.0)
+        d = lnew - lp_k
+        return dv + minv * d * nk, dw + Iinv @ jnp.cross(rk, nk) * d, lnew
+
     def sweep(_, carry):
-        v, w, ln, lt = carry
-        ln, lt = list(ln), list(lt)
+        v, w, ln, lt, dv, dw, lp = carry
+        ln, lt, lp = list(ln), list(lt), list(lp)
         for k in range(N):          # static unroll over the body's contact points
             v, w, ln[k], lt[k] = point(v, w, ln[k], lt[k], k)
-        return v, w, tuple(ln), tuple(lt)
+            dv, dw, lp[k] = push(dv, dw, lp[k], k)
+        return v, w, tuple(ln), tuple(lt), dv, dw, tuple(lp)
 
     zero = jnp.zeros((), gap.dtype)
-    carry = (v, w, (zero,) * N, (jnp.zeros(2, gap.dtype),) * N)
-    v, w, _, _ = jax.lax.fori_loop(0, iters, sweep, carry)
-    return v, w
+    z3 = jnp.zeros(3, gap.dtype)
+    carry = (v, w, (zero,) * N, (jnp.zeros(2, gap.dtype),) * N, z3, z3, (zero,) * N)
+    v, w, _, _, dv, dw, _ = jax.lax.fori_loop(0, iters, sweep, carry)
+    return v, w, dv, dw
+
+
+def _material(name, restitution, friction, extra):
+    for nm, val in (("friction", friction),) + tuple(extra):
+        V.check_finite(f"{name}.{nm}", val)
+        V.check_nonnegative(f"{name}.{nm}", val)
+    V.check_finite(f"{name}.restitution", restitution)
+    if not V.is_tracer(restitution):
+        e = float(np.asarray(restitution))
+        if not 0.0 <= e <= 1.0:
+            raise ValueError(f"{name}.restitution: must be in [0, 1], got {e}")
 
 
 @struct.dataclass
 class ImpulseContact:
     """Velocity-level contact with restitution and Coulomb friction (non-smooth).
+    Build with :meth:`create`; set as ``RigidScene.create(..., contact=)``.
 
-    colliders: tuple of :class:`Plane` / :class:`SphereCollider` (the particle core's
+    colliders: tuple of ``jp.Plane`` / ``jp.Sphere`` (the particle core's
       ``jaxpba.GroundPlane`` / ``jaxpba.SphereCollider`` work too: only their geometry
       is used).
     restitution: () normal restitution e in [0, 1] (applied above ``bounce_speed``).
     friction: () Coulomb coefficient mu >= 0.
     bounce_speed: () m/s; slower impacts are inelastic (resting contact stays quiet).
-    correction: () fraction of a penetration removed per step (penetration only arises
-      from rotation within a step; speculative contacts prevent the rest).
+    correction: () fraction of a penetration removed per step by the split impulse
+      (position only: no momentum, no energy).
+    recovery_speed: () m/s, the largest pseudo-velocity of that correction.
     iterations: Gauss-Seidel sweeps over a body's contact points (static).
     """
 
@@ -183,28 +190,47 @@ class ImpulseContact:
     friction: jnp.ndarray = 0.5
     bounce_speed: jnp.ndarray = 0.2
     correction: jnp.ndarray = 0.2
+    recovery_speed: jnp.ndarray = 1.0
     iterations: int = struct.static_field(default=10)
+
+    @classmethod
+    def create(cls, colliders, *, restitution=0.0, friction=0.5, bounce_speed=0.2, correction=0.2,
+               recovery_speed=1.0, iterations: int = 10) -> "ImpulseContact":
+        colliders = check_colliders("ImpulseContact.colliders", colliders)
+        if not colliders:
+            raise ValueError("ImpulseContact.colliders: no colliders given")
+        if int(iterations) < 1:
+            raise ValueError(f"ImpulseContact.iterations: must be >= 1, got {iterations}")
+        f = jnp.result_type(float)
+        out = cls(colliders=colliders, restitution=jnp.asarray(restitution, f), friction=jnp.asarray(friction, f),
+                  bounce_speed=jnp.asarray(bounce_speed, f), correction=jnp.asarray(correction, f),
+                  recovery_speed=jnp.asarray(recovery_speed, f), iterations=int(iterations))
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         """Validate parameters (host side; called by the scene builder)."""
-        for name in ("restitution", "friction", "bounce_speed", "correction"):
-            V.check_nonnegative(f"ImpulseContact.{name}", getattr(self, name))
-        if not V.is_tracer(self.restitution) and float(np.asarray(self.restitution)) > 1:
-            raise ValueError(f"ImpulseContact.restitution: must be in [0, 1], got {float(np.asarray(self.restitution))}")
+        _material("ImpulseContact", self.restitution, self.friction,
+                  (("bounce_speed", self.bounce_speed), ("correction", self.correction),
+                   ("recovery_speed", self.recovery_speed)))
+        if not V.is_tracer(self.correction) and float(np.asarray(self.correction)) > 1:
+            raise ValueError(f"ImpulseContact.correction: must be in [0, 1], got {float(np.asarray(self.correction))}")
 
     def apply(self, scene, state, kin: Kinematics, P, L, dt):
-        """Contact-corrected momenta (P, L) (B, 3) given the pose in ``state``/``kin``."""
+        """Contact-corrected momenta (P, L) (B, 3) given the pose in ``state``/``kin``, and
+        the split impulse's position-correction velocities (dv, dw) (B, 3) m/s, rad/s
+        (world), which the drift adds to v and omega without changing the momenta."""
         gap, n, r, mask = contact_points(scene, state, kin, self.colliders)
         v = P / scene.mass[:, None]
         w = jnp.einsum("bij,bj->bi", kin.inv_inertia, L)
         dtype = P.dtype
         args = [jnp.asarray(a, dtype) for a in (self.restitution, self.friction, self.bounce_speed,
-                                                 self.correction)]
+                                                 self.correction, self.recovery_speed)]
         solve = lambda v_, w_, mi, Ii, r_, n_, g_, m_: _solve_one(
-            v_, w_, mi, Ii, r_, n_, g_, m_, dt, *args[:3], args[3], self.iterations)
-        v, w = jax.vmap(solve)(v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask)
+            v_, w_, mi, Ii, r_, n_, g_, m_, dt, *args, self.iterations)
+        v, w, dv, dw = jax.vmap(solve)(v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask)
         I_w = kin.R @ scene.inertia @ jnp.swapaxes(kin.R, -1, -2)
-        return v * scene.mass[:, None], jnp.einsum("bij,bj->bi", I_w, w)
+        return v * scene.mass[:, None], jnp.einsum("bij,bj->bi", I_w, w), (dv, dw)
 
 
 def restitution_damping_ratio(e):
@@ -215,15 +241,16 @@ def restitution_damping_ratio(e):
 
 @struct.dataclass
 class PenaltyContact:
-    """Smooth (differentiable) penalty contact as a force effect.
+    """Smooth (differentiable) penalty contact as a force effect. Build with :meth:`create`.
 
     Per contact point: normal force k * s * softplus(-gap / s) - c * v_n * sigmoid(-gap / s)
     with c = 2 zeta(e) sqrt(k M) per body (M its mass; exact restitution for a single
     contact point in the stiff limit), and regularised Coulomb friction
     -mu * f_spring * v_t / sqrt(|v_t|^2 + slip^2).
 
-    colliders: tuple of colliders; stiffness: () N/m per contact point; restitution: ();
-    friction: () mu; smoothing: () s in m (softplus width); slip: () m/s.
+    colliders: tuple of shapes (``jp.Plane``, ``jp.Sphere``); stiffness: () N/m per
+    contact point; restitution: () in [0, 1]; friction: () mu; smoothing: () s in m
+    (softplus width); slip: () m/s.
     """
 
     colliders: tuple = ()
@@ -232,14 +259,26 @@ class PenaltyContact:
     friction: jnp.ndarray = 0.5
     smoothing: jnp.ndarray = 1e-3
     slip: jnp.ndarray = 1e-2
+    label = "contact"
+
+    @classmethod
+    def create(cls, colliders, *, stiffness=1e4, restitution=0.5, friction=0.5, smoothing=1e-3,
+               slip=1e-2) -> "PenaltyContact":
+        colliders = check_colliders("PenaltyContact.colliders", colliders)
+        if not colliders:
+            raise ValueError("PenaltyContact.colliders: no colliders given")
+        f = jnp.result_type(float)
+        out = cls(colliders=colliders, stiffness=jnp.asarray(stiffness, f), restitution=jnp.asarray(restitution, f),
+                  friction=jnp.asarray(friction, f), smoothing=jnp.asarray(smoothing, f), slip=jnp.asarray(slip, f))
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         """Validate parameters (host side; called by the scene builder)."""
         V.check_scalar_positive("PenaltyContact.stiffness", self.stiffness)
         V.check_scalar_positive("PenaltyContact.smoothing", self.smoothing)
         V.check_scalar_positive("PenaltyContact.slip", self.slip)
-        V.check_nonnegative("PenaltyContact.friction", self.friction)
-        V.check_nonnegative("PenaltyContact.restitution", self.restitution)
+        _material("PenaltyContact", self.restitution, self.friction, ())
 
     def wrench(self, scene, state, kin: Kinematics):
         gap, n, r, mask = contact_points(scene, state, kin, self.colliders)

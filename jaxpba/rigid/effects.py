@@ -3,18 +3,21 @@
 An effect is a pytree with ``wrench(scene, state, kin) -> (f, tau)``: world-frame force
 (B, 3) N at each centre of mass and torque (B, 3) N m about it (a force f at a point
 with lever r adds tau = r x f), and optionally ``energy(scene, state) -> ()`` J, its
-potential. ``kin`` is the :class:`~jaxpba.rigid.state.Kinematics` of ``state``. A scene
-traces only the effects it holds.
+potential, reported under its ``label`` by ``RigidScene.energy_report``. ``kin`` is the
+:class:`~jaxpba.rigid.state.Kinematics` of ``state``. A scene traces only the effects it
+holds. Build each with its validating ``X.create(...)``.
 """
 from __future__ import annotations
 
 from typing import Any, Callable
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..springs import safe_norm
+from ..springs import spring_law, spring_pair_energy
 from .. import struct
 from .. import validate as V
 from . import quat
@@ -23,11 +26,63 @@ from .state import point_velocities
 __all__ = ["Gravity", "Damping", "ForceTorque", "PointForce", "PointSprings"]
 
 
+
+def _float(dtype=None):
+    return dtype or jnp.result_type(float)
+
+
+def spring_params(name, S, ks, kd, rest, stiffness=None, damping=None, rest_length=None):
+    """Validated (ks, kd, rest) arrays (S,) of the one spring law (:func:`jaxpba.springs.spring_law`).
+
+    The old keywords ``stiffness`` [N/m], ``damping`` [N s/m], ``rest_length`` [m] are
+    deprecated aliases: they are converted to the strain-normalised ``ks = stiffness *
+    rest`` [N] and ``kd = damping * rest`` [N s] for rest > 0 (the same forces), and taken
+    as they are for zero-length springs (rest == 0, where ks is in N/m).
+    """
+    old = {k: v for k, v in (("stiffness", stiffness), ("damping", damping), ("rest_length", rest_length))
+           if v is not None}
+    if old:
+        warnings.warn(f"{name}: {sorted(old)} are deprecated; use ks [N] (N/m at rest 0), kd, rest",
+                      DeprecationWarning, stacklevel=3)
+        if rest_length is not None:
+            if rest is not None:
+                raise ValueError(f"{name}: give rest or rest_length, not both")
+            rest = rest_length
+    rest = 0.0 if rest is None else rest
+    V.check_nonnegative(f"{name}.rest", jnp.broadcast_to(jnp.asarray(rest), (S,)))
+    r = np.broadcast_to(np.asarray(rest, np.float64), (S,)) if not V.is_tracer(rest) else rest
+    scale = np.where(r > 0, r, 1.0) if not V.is_tracer(r) else jnp.where(r > 0, r, 1.0)
+    if stiffness is not None:
+        if ks is not None:
+            raise ValueError(f"{name}: give ks or stiffness, not both")
+        ks = np.asarray(stiffness) * scale
+    if damping is not None:
+        if kd is not None:
+            raise ValueError(f"{name}: give kd or damping, not both")
+        kd = np.asarray(damping) * scale
+    if ks is None:
+        raise ValueError(f"{name}.ks: required (stiffness [N], or N/m for rest 0)")
+    kd = 0.0 if kd is None else kd
+    V.check_positive(f"{name}.ks", jnp.broadcast_to(jnp.asarray(ks), (S,)))
+    V.check_nonnegative(f"{name}.kd", jnp.broadcast_to(jnp.asarray(kd), (S,)))
+    f = _float()
+    return (jnp.broadcast_to(jnp.asarray(ks, f), (S,)), jnp.broadcast_to(jnp.asarray(kd, f), (S,)),
+            jnp.broadcast_to(jnp.asarray(rest, f), (S,)))
+
+
 @struct.dataclass
 class Gravity:
-    """Uniform gravity: f = M g. g (3,) m/s^2, default (0, -9.8, 0) (y up, as the core)."""
+    """Uniform gravity: f = M g. g (3,) m/s^2, default (0, -9.8, 0) (y up, as the core).
+    Build with :meth:`create`; the core ``jaxpba.Gravity`` is accepted by rigid scenes too."""
 
     g: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, -9.8, 0.0]))
+    label = "gravity"
+
+    @classmethod
+    def create(cls, g=(0.0, -9.8, 0.0), *, dtype=None) -> "Gravity":
+        V.check_shape("Gravity.g", g, (3,))
+        V.check_finite("Gravity.g", g)
+        return cls(g=jnp.asarray(g, _float(dtype)))
 
     def check(self, num_bodies=None):
         V.check_shape("Gravity.g", self.g, (3,))
@@ -48,10 +103,23 @@ class Damping:
 
     linear: jnp.ndarray = 0.0
     angular: jnp.ndarray = 0.0
+    label = "damping"
+
+    @classmethod
+    def create(cls, linear=0.0, angular=0.0, *, dtype=None) -> "Damping":
+        out = cls(linear=jnp.asarray(linear, _float(dtype)), angular=jnp.asarray(angular, _float(dtype)))
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         V.check_nonnegative("Damping.linear", self.linear)
         V.check_nonnegative("Damping.angular", self.angular)
+        V.check_finite("Damping.linear", self.linear)
+        V.check_finite("Damping.angular", self.angular)
+        for nm in ("linear", "angular"):
+            s = V.shape_of(getattr(self, nm))
+            if num_bodies is not None and s not in ((), (num_bodies,)):
+                raise ValueError(f"Damping.{nm}: expected a scalar or shape ({num_bodies},), got {s}")
 
     def wrench(self, scene, state, kin):
         lin = jnp.reshape(jnp.asarray(self.linear, state.P.dtype), (-1, 1))
@@ -69,6 +137,13 @@ class ForceTorque:
 
     fn: Callable = struct.static_field()
     params: Any = None
+    label = "force_torque"
+
+    @classmethod
+    def create(cls, fn, params=None) -> "ForceTorque":
+        out = cls(fn=fn, params=params)
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         if not callable(self.fn):
@@ -93,6 +168,16 @@ class PointForce:
     point: jnp.ndarray = None
     fn: Callable = struct.static_field(default=None)
     params: Any = None
+    label = "point_force"
+
+    @classmethod
+    def create(cls, body, point, fn, params=None, *, dtype=None) -> "PointForce":
+        body = tuple(int(b) for b in np.atleast_1d(np.asarray(body)))
+        V.check_shape("PointForce.point", point, (len(body), 3))
+        V.check_finite("PointForce.point", point)
+        out = cls(body=body, point=jnp.asarray(point, _float(dtype)), fn=fn, params=params)
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         V.check_shape("PointForce.point", self.point, (len(self.body), 3))
@@ -112,21 +197,41 @@ class PointForce:
 
 @struct.dataclass
 class PointSprings:
-    """Damped springs between points on bodies, or a body point and a fixed anchor.
+    """Damped springs between points on bodies, or a body point and a fixed anchor,
+    with the library's one spring law (:func:`jaxpba.springs.spring_law`).
 
-    End a: body ``body_a`` (S,) (static) at object-space ``point_a`` (S, 3). End b: body
+    End a: body ``body_a`` (S,) (static) at object-space ``point_a`` (S, 3) m. End b: body
     ``body_b`` (S,) (static; -1 means a fixed world anchor) at ``point_b`` (S, 3) (object
-    space of body b, or world position of the anchor). stiffness (S,) N/m, rest_length
-    (S,) m (0 allowed: a zero-length spring, f = -k d), damping (S,) N s/m along the spring.
+    space of body b, or world position of the anchor) m.
+    ks (S,): strain-normalised stiffness [N] (force per unit strain) for rest > 0, or
+    [N/m] for a zero-length spring (rest == 0, f = ks d); kd (S,): damping along the spring
+    [N s] (N s/m at rest 0); rest (S,): rest length [m]. Build with :meth:`create`.
     """
 
     body_a: tuple = struct.static_field()
     point_a: jnp.ndarray = None
     body_b: tuple = struct.static_field(default=())
     point_b: jnp.ndarray = None
-    stiffness: jnp.ndarray = None
-    rest_length: jnp.ndarray = 0.0
-    damping: jnp.ndarray = 0.0
+    ks: jnp.ndarray = None
+    kd: jnp.ndarray = 0.0
+    rest: jnp.ndarray = 0.0
+    label = "point_springs"
+
+    @classmethod
+    def create(cls, body_a, point_a, body_b, point_b, ks=None, kd=None, rest=None, *, stiffness=None,
+               damping=None, rest_length=None, dtype=None) -> "PointSprings":
+        """Validated springs (see the class docstring; ``body_b = -1`` anchors end b in the
+        world). ``stiffness``, ``damping``, ``rest_length``: deprecated aliases (converted,
+        see :func:`spring_params`)."""
+        body_a = tuple(int(b) for b in np.atleast_1d(np.asarray(body_a)))
+        body_b = tuple(int(b) for b in np.atleast_1d(np.asarray(body_b)))
+        S = len(body_a)
+        ks, kd, rest = spring_params("PointSprings", S, ks, kd, rest, stiffness, damping, rest_length)
+        f = _float(dtype)
+        out = cls(body_a=body_a, point_a=jnp.asarray(point_a, f), body_b=body_b, point_b=jnp.asarray(point_b, f),
+                  ks=ks.astype(f), kd=kd.astype(f), rest=rest.astype(f))
+        out.check()
+        return out
 
     def check(self, num_bodies=None):
         S = len(self.body_a)
@@ -136,9 +241,9 @@ class PointSprings:
         V.check_shape("PointSprings.point_b", self.point_b, (S, 3))
         V.check_finite("PointSprings.point_a", self.point_a)
         V.check_finite("PointSprings.point_b", self.point_b)
-        V.check_positive("PointSprings.stiffness", jnp.broadcast_to(self.stiffness, (S,)))
-        V.check_nonnegative("PointSprings.rest_length", jnp.broadcast_to(self.rest_length, (S,)))
-        V.check_nonnegative("PointSprings.damping", jnp.broadcast_to(self.damping, (S,)))
+        V.check_positive("PointSprings.ks", jnp.broadcast_to(self.ks, (S,)))
+        V.check_nonnegative("PointSprings.rest", jnp.broadcast_to(self.rest, (S,)))
+        V.check_nonnegative("PointSprings.kd", jnp.broadcast_to(self.kd, (S,)))
         if num_bodies is not None:
             V.check_indices("PointSprings.body_a", np.asarray(self.body_a), num_bodies)
             bb = np.asarray(self.body_b)
@@ -157,19 +262,15 @@ class PointSprings:
         vb = jnp.where(anchored[:, None], 0.0, kin.v[b] + jnp.cross(kin.omega[b], rb))
         return a, b, anchored, ra, rb, pa, va, pb, vb
 
+    def _params(self, dtype):
+        return tuple(jnp.asarray(p, dtype) for p in (self.ks, self.kd, self.rest))
+
     def wrench(self, scene, state, kin):
         a, b, anchored, ra, rb, pa, va, pb, vb = self._ends(state, kin)
-        d = pa - pb
-        length = safe_norm(d)
-        pos = length > 0
-        l0 = jnp.broadcast_to(jnp.asarray(self.rest_length, d.dtype), length.shape)
-        scale = jnp.where(l0 > 0, 1.0 - l0 / jnp.where(pos, length, 1.0), 1.0)
-        k = jnp.asarray(self.stiffness, d.dtype)
-        u = jnp.where(pos[:, None], d / jnp.where(pos, length, 1.0)[:, None], 0.0)
-        vrel = jnp.sum((va - vb) * u, axis=-1)
-        fa = -(k * scale)[:, None] * d - (jnp.asarray(self.damping, d.dtype) * vrel)[:, None] * u
+        ks, kd, rest = self._params(pa.dtype)
+        fa = spring_law(pb - pa, vb - va, ks, kd, rest)          # force on end a
         B = state.x.shape[0]
-        keep = jnp.asarray(~anchored, d.dtype)[:, None]
+        keep = jnp.asarray(~anchored, fa.dtype)[:, None]
         f = jax.ops.segment_sum(fa, a, B) - jax.ops.segment_sum(fa * keep, b, B)
         tau = (jax.ops.segment_sum(jnp.cross(ra, fa), a, B)
                - jax.ops.segment_sum(jnp.cross(rb, fa) * keep, b, B))
@@ -178,9 +279,8 @@ class PointSprings:
     def energy(self, scene, state):
         kin_like = _pose_only(scene, state)
         *_, pa, _, pb, _ = self._ends(state, kin_like)
-        length = safe_norm(pa - pb)
-        k = jnp.asarray(self.stiffness, length.dtype)
-        return 0.5 * jnp.sum(k * (length - self.rest_length) ** 2)
+        ks, _, rest = self._params(pa.dtype)
+        return jnp.sum(spring_pair_energy(pb - pa, ks, rest))
 
 
 def _pose_only(scene, state):

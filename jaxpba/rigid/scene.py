@@ -1,20 +1,23 @@
 """RigidScene: bodies (mass, inertia, contact geometry) + effects + contact.
 
 Runs through :func:`jaxpba.simulate` like every scene: ``scene.step(state, dt,
-integrator)`` with a static integrator name (``"stable"`` by default, also
-``"symplectic_euler"``, ``"rk4"``, ``"explicit"``; see :mod:`jaxpba.rigid.integrators`).
+integrator)`` with a static integrator (name or instance): ``"implicit_midpoint"`` by
+default, also ``"symplectic_euler"``, ``"explicit_euler"``, ``"implicit_euler"``,
+``"rk4"``, ``"explicit_gyroscopic"`` (see :mod:`jaxpba.rigid.integrators`).
 
 >>> import jaxpba.rigid as rb, jaxpba
->>> scene = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0)], effects=[rb.Gravity()])
->>> state = scene.init_state(x=[[0.0, 0.0, 5.0]], omega=[[0.1, 3.0, 0.0]])
+>>> scene = rb.RigidScene.create([rb.box((1.0, 2.0, 3.0), density=1.0)], effects=[rb.Gravity.create()])
+>>> state = scene.initial_state(x=[[0.0, 0.0, 5.0]], omega=[[0.1, 3.0, 0.0]])
 >>> traj = jaxpba.simulate(scene, state, dt=1e-2, steps=10)
 >>> traj.final.x.shape
 (1, 3)
 """
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence, Tuple
+import warnings
+from typing import Any, Dict, Optional, Sequence, Tuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,11 +26,11 @@ from .. import validate as V
 from . import integrators as _int
 from . import quat
 from .body import RigidBody
-from .contact import ImpulseContact, contact_points
+from .contact import ImpulseContact, check_colliders, contact_points
 from .effects import Gravity
 from .state import Kinematics, RigidState, inv3, kinematics, point_velocities, world_points
 
-__all__ = ["RigidScene", "make_scene", "check_inertia"]
+__all__ = ["RigidScene", "make_scene", "check_inertia", "check_state"]
 
 
 def check_inertia(name: str, inertia) -> None:
@@ -52,7 +55,7 @@ def check_inertia(name: str, inertia) -> None:
 
 @struct.dataclass
 class RigidScene:
-    """B rigid bodies. Build with :func:`make_scene`.
+    """B rigid bodies. Build with :meth:`RigidScene.create`.
 
     Attributes:
       mass: (B,) kg.
@@ -62,7 +65,7 @@ class RigidScene:
       point_mask: (B, K) 1.0 for real contact points, 0.0 for padding.
       effects: tuple of force effects (:mod:`jaxpba.rigid.effects`, PenaltyContact).
       contact: an :class:`ImpulseContact` or None.
-      default_integrator: static integrator name.
+      default_integrator: static integrator (name or instance).
     """
 
     mass: jnp.ndarray
@@ -72,7 +75,7 @@ class RigidScene:
     point_mask: jnp.ndarray
     effects: Tuple[Any, ...] = ()
     contact: Optional[ImpulseContact] = None
-    default_integrator: str = struct.static_field(default="stable")
+    default_integrator: Any = struct.static_field(default="implicit_midpoint")
 
     # -------------------------------------------------------------- derived
     @property
@@ -119,13 +122,51 @@ class RigidScene:
         kin = self.kinematics(state)
         return (0.5 * jnp.sum(state.P ** 2, -1) / self.mass + 0.5 * jnp.sum(state.L * kin.omega, -1))
 
+    def energies(self, state) -> Dict[str, jnp.ndarray]:
+        """() potential energy [J] of each conservative effect, keyed by its ``label``."""
+        out: Dict[str, jnp.ndarray] = {}
+        for eff in self.effects:
+            if hasattr(eff, "energy"):
+                lab = getattr(eff, "label", type(eff).__name__.lower())
+                out[lab] = out.get(lab, 0.0) + eff.energy(self, state)
+        return out
+
     def potential_energy(self, state):
         """() potential energy of the conservative effects (gravity, springs), J."""
         e = jnp.zeros((), state.x.dtype)
-        for eff in self.effects:
-            if hasattr(eff, "energy"):
-                e = e + eff.energy(self, state)
+        for v in self.energies(state).values():
+            e = e + v
         return e
+
+    def linear_momentum(self, state):
+        """(3,) total linear momentum sum P, kg m/s."""
+        return jnp.sum(state.P, 0)
+
+    def angular_momentum(self, state, origin=None):
+        """(3,) total angular momentum about ``origin`` (default 0): sum L + (x - o) x P, kg m^2/s."""
+        r = state.x if origin is None else state.x - jnp.asarray(origin, state.x.dtype)
+        return jnp.sum(state.L + jnp.cross(r, state.P), 0)
+
+    def energy_report(self, state) -> Dict[str, jnp.ndarray]:
+        """One state's energies [J] and momenta, what :func:`jaxpba.diagnostics` reports per
+        frame: ``kinetic`` (translational + rotational), ``kinetic_linear``,
+        ``kinetic_angular``, each potential by effect label (``gravity``,
+        ``point_springs``), ``potential``, ``total`` (= :meth:`energy`), and
+        ``linear_momentum``, ``angular_momentum`` (3,) (about the origin)."""
+        kin = self.kinematics(state)
+        lin = 0.5 * jnp.sum(jnp.sum(state.P ** 2, -1) / self.mass)
+        ang = 0.5 * jnp.sum(state.L * kin.omega)
+        out = {"kinetic": lin + ang, "kinetic_linear": lin, "kinetic_angular": ang}
+        pots = self.energies(state)
+        out.update(pots)
+        pot = jnp.zeros((), state.x.dtype)
+        for v in pots.values():
+            pot = pot + v
+        out["potential"] = pot
+        out["total"] = out["kinetic"] + pot
+        out["linear_momentum"] = self.linear_momentum(state)
+        out["angular_momentum"] = self.angular_momentum(state)
+        return out
 
     def energy(self, state):
         """() total mechanical energy, J."""
@@ -149,12 +190,8 @@ class RigidScene:
             f, tau = f + df, tau + dtau
         return f, tau
 
-    def init_state(self, *args, **kwargs) -> RigidState:
-        """Alias of :meth:`initial_state` (the name every jaxpba scene uses)."""
-        return self.initial_state(*args, **kwargs)
-
     def step(self, state: RigidState, dt, integrator=None) -> RigidState:
-        """One step of ``integrator`` (static name; default ``self.default_integrator``)."""
+        """One step of ``integrator`` (static name or instance; default ``self.default_integrator``)."""
         return _int.step(self, state, dt, self.default_integrator if integrator is None else integrator)
 
     def initial_state(self, x, q=None, *, v=None, omega=None, P=None, L=None, t=0.0) -> RigidState:
@@ -182,9 +219,9 @@ class RigidScene:
                 V.check_shape(name, val, (B, 3))
                 V.check_finite(name, val)
         if v is not None and P is not None:
-            raise ValueError("init_state: give v or P, not both")
+            raise ValueError("initial_state: give v or P, not both")
         if omega is not None and L is not None:
-            raise ValueError("init_state: give omega or L, not both")
+            raise ValueError("initial_state: give omega or L, not both")
         P = (jnp.zeros((B, 3), dt_) if v is None else jnp.asarray(v, dt_) * self.mass[:, None]) if P is None \
             else jnp.asarray(P, dt_)
         if L is None:
@@ -195,76 +232,126 @@ class RigidScene:
         return RigidState(x=x, q=q, P=P, L=jnp.asarray(L, dt_), t=jnp.asarray(t, dt_))
 
 
-def _check_colliders(name, colliders):
-    for k, c in enumerate(colliders):
-        if not hasattr(c, "distance"):
-            raise ValueError(f"{name}[{k}]: not a collider ({type(c).__name__}); needs distance()")
-        if hasattr(c, "check"):
-            c.check()
+
+    def preflight(self, state, dt=None, *, integrator=None, check: bool = False) -> None:
+        """Host-side checks before :func:`jaxpba.simulate` traces anything: ``state`` must
+        be a :class:`RigidState` of this scene (B bodies, the scene's dtype) and
+        ``integrator`` one rigid scenes support (with impulse contact: a kick-drift one).
+        Raises ValueError naming the mismatch. Works on tracers (shapes and dtypes only)."""
+        check_state(self, state, "state")
+        integ = self.default_integrator if integrator is None else integrator
+        _int.check_contact(self, integ)
+        if dt is None or V.is_tracer(dt) or V.is_tracer(state.L) or V.is_tracer(state.q):
+            return
+        integ = _int.resolve(integ)
+        if integ.name == "implicit_midpoint":
+            limit = float(integ.max_angle) * int(integ.max_substeps)
+        elif integ.name in ("implicit_euler",):
+            return
+        else:
+            limit = 1.0
+        R = np.asarray(quat.to_matrix(state.q), np.float64)
+        Ib = np.linalg.inv(np.asarray(self.inertia, np.float64))
+        w = np.einsum("bij,bjk,blk,bl->bi", R, Ib, R, np.asarray(state.L, np.float64))
+        a = float(np.max(np.linalg.norm(w, axis=-1))) * float(dt)
+        if a > limit:
+            msg = (f"dt: dt |omega| = {a:.3g} rad per step exceeds {limit:g} for {integ.name!r} "
+                   f"(inaccurate or unstable); use a smaller dt"
+                   + (" or more max_substeps" if integ.name == "implicit_midpoint" else " or 'implicit_midpoint'"))
+            if check:
+                raise ValueError(msg)
+            warnings.warn(msg, stacklevel=3)
+
+    @classmethod
+    def create(cls, bodies: Sequence[RigidBody], *, effects: Sequence = (), contact: Optional[ImpulseContact] = None,
+               integrator="implicit_midpoint", dtype=None) -> "RigidScene":
+        """Validate and stack bodies into a :class:`RigidScene`.
+
+        Args:
+          bodies: sequence of :class:`RigidBody` (``box``, ``sphere``, ``capsule``,
+            ``cylinder``, ``from_mesh``, ``custom``); contact points are padded to the
+            largest count.
+          effects: force effects (``rb.Gravity.create()`` or the core ``jaxpba.Gravity``,
+            Damping, ForceTorque, PointForce, PointSprings, PenaltyContact).
+          contact: optional :class:`ImpulseContact` (non-smooth contact, kick-drift integrators).
+          integrator: default integrator, a name or instance (see
+            :mod:`jaxpba.rigid.integrators`; default ``"implicit_midpoint"``).
+          dtype: float dtype (default: JAX's default float, ``jnp.result_type(float)``).
+        """
+        bodies = list(bodies)
+        if not bodies:
+            raise ValueError("bodies: need at least one body")
+        dtype = jnp.dtype(dtype or jnp.result_type(float))
+        for k, b in enumerate(bodies):
+            if not isinstance(b, RigidBody):
+                raise ValueError(f"bodies[{k}]: not a RigidBody ({type(b).__name__})")
+            V.check_scalar_positive(f"bodies[{k}].mass", b.mass)
+            V.check_shape(f"bodies[{k}].inertia", b.inertia, (3, 3))
+            check_inertia(f"bodies[{k}].inertia", b.inertia)
+            V.check_shape(f"bodies[{k}].points", b.points, (None, 3))
+            if V.shape_of(b.points)[0] == 0:
+                raise ValueError(f"bodies[{k}].points: no contact points (need at least one)")
+            V.check_finite(f"bodies[{k}].points", b.points)
+            V.check_nonnegative(f"bodies[{k}].radius", b.radius)
+        K = max(V.shape_of(b.points)[0] for b in bodies)
+        pts, mask = [], []
+        for b in bodies:
+            p = jnp.asarray(b.points, dtype)
+            n = p.shape[0]
+            pts.append(jnp.concatenate([p, jnp.zeros((K - n, 3), dtype)]))
+            mask.append(jnp.asarray(np.r_[np.ones(n), np.zeros(K - n)], dtype))
+        integrator = _int.canonical(integrator)
+        _int.resolve(integrator)
+        effects = tuple(_adapt(e) for e in effects)
+        for k, e in enumerate(effects):
+            if not hasattr(e, "wrench"):  # a particle effect other than gravity
+                raise ValueError(f"effects[{k}]: not a rigid-body effect ({type(e).__name__}); needs wrench()")
+            if hasattr(e, "check"):
+                e.check(len(bodies))
+            check_colliders(f"effects[{k}].colliders", getattr(e, "colliders", ()))
+        if contact is not None:
+            if not isinstance(contact, ImpulseContact):
+                raise ValueError(f"contact: expected ImpulseContact, got {type(contact).__name__}")
+            contact.check()
+            if not contact.colliders:
+                raise ValueError("contact.colliders: no colliders given")
+            check_colliders("contact.colliders", contact.colliders)
+        stack = lambda name: jnp.stack([jnp.asarray(getattr(b, name), dtype) for b in bodies])
+        scene = cls(mass=stack("mass"), inertia=stack("inertia"), points=jnp.stack(pts),
+                    radius=stack("radius"), point_mask=jnp.stack(mask), effects=effects,
+                    contact=contact, default_integrator=integrator)
+        _int.check_contact(scene, integrator)
+        return scene
+
+
+def check_state(scene: RigidScene, state, name: str = "state") -> None:
+    """ValueError unless ``state`` is a :class:`RigidState` with B bodies in the scene's dtype."""
+    if not isinstance(state, RigidState):
+        raise ValueError(f"{name}: expected a RigidState for a RigidScene, got {type(state).__name__} "
+                         f"(a state of another family?)")
+    B = scene.num_bodies
+    want = scene.mass.dtype
+    for field, shape in (("x", (B, 3)), ("q", (B, 4)), ("P", (B, 3)), ("L", (B, 3)), ("t", ())):
+        a = getattr(state, field)
+        s = V.shape_of(a)
+        if s != shape:
+            raise ValueError(f"{name}.{field}: expected shape {shape} for this scene's {B} bodies, got {s}")
+        dt = getattr(a, "dtype", None)
+        if dt is not None and jnp.dtype(dt) != want:
+            raise ValueError(f"{name}.{field}: dtype {jnp.dtype(dt).name} does not match the scene's "
+                             f"{jnp.dtype(want).name} (build the state with scene.initial_state)")
 
 
 def _adapt(effect):
     """Accept the particle core's ``jaxpba.Gravity`` as rigid gravity."""
     from ..forces import Gravity as CoreGravity
     if isinstance(effect, CoreGravity):
-        return Gravity(g=effect.g)
+        return Gravity(g=jnp.asarray(effect.g))
     return effect
 
 
 def make_scene(bodies: Sequence[RigidBody], *, effects: Sequence = (), contact: Optional[ImpulseContact] = None,
-               integrator: str = "stable", dtype=None) -> RigidScene:
-    """Validate and stack bodies into a :class:`RigidScene`.
-
-    Args:
-      bodies: sequence of :class:`RigidBody` (``box``, ``sphere``, ``capsule``,
-        ``cylinder``, ``from_mesh``, ``custom``); contact points are padded to the
-        largest count.
-      effects: force effects (Gravity, Damping, ForceTorque, PointForce, PointSprings,
-        PenaltyContact).
-      contact: optional :class:`ImpulseContact` (non-smooth contact, kick-drift integrators).
-      integrator: default integrator name.
-      dtype: float dtype (default: jax's default float).
-    """
-    bodies = list(bodies)
-    if not bodies:
-        raise ValueError("bodies: need at least one body")
-    dtype = dtype or jnp.result_type(float)
-    for k, b in enumerate(bodies):
-        if not isinstance(b, RigidBody):
-            raise ValueError(f"bodies[{k}]: not a RigidBody ({type(b).__name__})")
-        V.check_scalar_positive(f"bodies[{k}].mass", b.mass)
-        V.check_shape(f"bodies[{k}].inertia", b.inertia, (3, 3))
-        check_inertia(f"bodies[{k}].inertia", b.inertia)
-        V.check_shape(f"bodies[{k}].points", b.points, (None, 3))
-        V.check_finite(f"bodies[{k}].points", b.points)
-        V.check_nonnegative(f"bodies[{k}].radius", b.radius)
-    K = max(V.shape_of(b.points)[0] for b in bodies)
-    pts, mask = [], []
-    for b in bodies:
-        p = jnp.asarray(b.points, dtype)
-        n = p.shape[0]
-        pts.append(jnp.concatenate([p, jnp.zeros((K - n, 3), dtype)]))
-        mask.append(jnp.asarray(np.r_[np.ones(n), np.zeros(K - n)], dtype))
-    integrator = getattr(integrator, "name", integrator)   # core integrator objects by name
-    if integrator not in _int.INTEGRATORS:
-        raise ValueError(f"integrator: unknown rigid integrator {integrator!r}; choose one of {sorted(_int.INTEGRATORS)}")
-    effects = tuple(_adapt(e) for e in effects)
-    for k, e in enumerate(effects):
-        if not hasattr(e, "wrench"):  # a particle effect other than gravity
-            raise ValueError(f"effects[{k}]: not a rigid-body effect ({type(e).__name__}); needs wrench()")
-        if hasattr(e, "check"):
-            e.check(len(bodies))
-        _check_colliders(f"effects[{k}].colliders", getattr(e, "colliders", ()))
-    if contact is not None:
-        if not isinstance(contact, ImpulseContact):
-            raise ValueError(f"contact: expected ImpulseContact, got {type(contact).__name__}")
-        contact.check()
-        if not contact.colliders:
-            raise ValueError("contact.colliders: no colliders given")
-        _check_colliders("contact.colliders", contact.colliders)
-        if integrator == "rk4":
-            raise ValueError("integrator: 'rk4' cannot run impulse contact; use PenaltyContact or a kick-drift integrator")
-    stack = lambda name: jnp.stack([jnp.asarray(getattr(b, name), dtype) for b in bodies])
-    return RigidScene(mass=stack("mass"), inertia=stack("inertia"), points=jnp.stack(pts),
-                      radius=stack("radius"), point_mask=jnp.stack(mask), effects=effects,
-                      contact=contact, default_integrator=integrator)
+               integrator="implicit_midpoint", dtype=None) -> RigidScene:
+    """Deprecated alias of :meth:`RigidScene.create`."""
+    warnings.warn("rb.make_scene is deprecated; use rb.RigidScene.create", DeprecationWarning, stacklevel=2)
+    return RigidScene.create(bodies, effects=effects, contact=contact, integrator=integrator, dtype=dtype)

@@ -1,0 +1,181 @@
+"""Implicit midpoint rule for the free rotation (the rigid default; formerly ``"stable"``).
+
+Kick P, L with the forces and the impulse contact (as symplectic Euler), drift x with
+v = P'/M, and take the torque-free rotation with the implicit midpoint rule on the
+body-frame angular momentum: L_b' = cay(-h w_m) L_b with w_m = I0^-1 (L_b + L_b')/2,
+and q' = q cay(h w_m). Any solution of the midpoint equation conserves |L_b| and the
+kinetic energy exactly (and world L by construction), for any spin rate: the implicit
+gyroscopic step. Second order.
+
+The 3 x 3 midpoint equation F(Y) = Y - L_b - h (M x I0^-1 M) = 0, M = (L_b + Y)/2 is
+solved per body by Newton from the explicit Euler guess, in a ``lax.while_loop`` until
+``|F| <= tol |L_b|`` or ``newton_iters`` iterations. Newton from that guess converges in
+3-5 iterations while h |omega| <= 2 rad, but fails to converge for a fraction of
+orientations beyond (at h |omega| = 5 it missed in 8% of random spins even after 50
+iterations, losing 15-22% of the kinetic energy): so a body whose dt |omega| exceeds
+``max_angle`` takes ``ceil(dt |omega| / max_angle)`` midpoint sub-steps of h = dt / n
+(at most ``max_substeps``; a ``fori_loop`` of static length whose unused sub-steps are
+skipped by ``lax.cond``). The composition is still an energy- and momentum-conserving
+implicit midpoint method. **Limit:** beyond dt |omega| = max_angle * max_substeps (8 rad
+by default) the sub-steps are longer than max_angle and the Newton solve may stop
+unconverged, which then shows as an energy error; raise ``max_substeps`` for such spins.
+Derivatives use the implicit function theorem at the solution (a ``custom_jvp``, no
+differentiation through the Newton loop).
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from ...integrators import Integrator, register
+from .. import quat
+from ..state import RigidState, inv3
+from .common import kick, mv, skew
+
+__all__ = ["ImplicitMidpoint", "implicit_midpoint_step", "free_rotation_midpoint", "NEWTON_ITERATIONS"]
+
+NEWTON_ITERATIONS = 8
+
+
+@register
+@dataclasses.dataclass(frozen=True)
+class ImplicitMidpoint(Integrator):
+    """Rigid implicit-midpoint rotation (see the module docstring). Rigid scenes only.
+
+    Attributes:
+      newton_iters: maximal Newton iterations per (sub-)step.
+      tol: relative residual |F| / |L_b| to stop at; 0 means 64 machine epsilons of the dtype.
+      max_angle: largest dt |omega| [rad] of one midpoint sub-step.
+      max_substeps: most sub-steps per step (static; see the documented limit).
+    """
+
+    newton_iters: int = NEWTON_ITERATIONS
+    tol: float = 0.0
+    max_angle: float = 1.0
+    max_substeps: int = 8
+
+    name = "implicit_midpoint"
+    order = 2
+
+    def __post_init__(self):
+        if int(self.newton_iters) < 1:
+            raise ValueError(f"ImplicitMidpoint.newton_iters: must be >= 1, got {self.newton_iters}")
+        if int(self.max_substeps) < 1:
+            raise ValueError(f"ImplicitMidpoint.max_substeps: must be >= 1, got {self.max_substeps}")
+        if not float(self.max_angle) > 0:
+            raise ValueError(f"ImplicitMidpoint.max_angle: must be > 0, got {self.max_angle}")
+        if not float(self.tol) >= 0:
+            raise ValueError(f"ImplicitMidpoint.tol: must be >= 0, got {self.tol}")
+
+    def advance(self, system, x, v, t, dt):
+        raise ValueError("integrator: 'implicit_midpoint' is a rigid-body integrator (jaxpba.rigid scenes)")
+
+
+def _residual(inv_inertia, Lb, h, Y):
+    Mm = 0.5 * (Lb + Y)
+    return Y - Lb - h[..., None] * jnp.cross(Mm, mv(inv_inertia, Mm))
+
+
+def _residual_jacobian(inv_inertia, Lb, h, Y):
+    """dF/dY = I - h/2 (-[w] + [M] I0^-1) with M = (Lb + Y)/2, w = I0^-1 M."""
+    Mm = 0.5 * (Lb + Y)
+    w = mv(inv_inertia, Mm)
+    return jnp.eye(3, dtype=Lb.dtype) - 0.5 * h[..., None, None] * (-skew(w) + skew(Mm) @ inv_inertia)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def _midpoint_momentum(inv_inertia, Lb, h, iterations, tol):
+    scale = jnp.maximum(jnp.sqrt(jnp.sum(Lb * Lb, -1)), jnp.finfo(Lb.dtype).tiny)
+
+    def err(Y):
+        F = _residual(inv_inertia, Lb, h, Y)
+        return jnp.max(jnp.sqrt(jnp.sum(F * F, -1)) / scale)
+
+    def cond(c):
+        return (c[1] < iterations) & (c[2] > tol)
+
+    def body(c):
+        Y, k, _ = c
+        Y = Y - mv(inv3(_residual_jacobian(inv_inertia, Lb, h, Y)), _residual(inv_inertia, Lb, h, Y))
+        return Y, k + 1, err(Y)
+
+    Y0 = Lb + h[..., None] * jnp.cross(Lb, mv(inv_inertia, Lb))      # explicit Euler guess
+    Y, _, _ = jax.lax.while_loop(cond, body, (Y0, jnp.asarray(0, jnp.int32), err(Y0)))
+    return Y
+
+
+@_midpoint_momentum.defjvp
+def _midpoint_momentum_jvp(iterations, tol, primals, tangents):
+    # implicit function theorem: J dY = -(dF/dp) dp at the converged Y (no
+    # differentiation through the Newton iterations)
+    A, Lb, h = primals
+    Y = _midpoint_momentum(A, Lb, h, iterations, tol)
+    _, dF = jax.jvp(lambda a, l, s: _residual(a, l, s, Y), primals, tangents)
+    return Y, -mv(inv3(_residual_jacobian(A, Lb, h, Y)), dF)
+
+
+def _tol(integ, dtype):
+    return float(integ.tol) if integ.tol > 0 else 64.0 * float(jnp.finfo(dtype).eps)
+
+
+def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTON_ITERATIONS, tol: float = 0.0):
+    """One implicit-midpoint torque-free step (no sub-steps) of body-frame momenta Lb (B, 3).
+
+    Solves F(Y) = Y - Lb - dt (M x I0^-1 M) = 0, M = (Lb + Y)/2 (Euler's equations
+    L_b' = L_b x omega_b) by Newton (at most ``iterations``, until |F| <= tol |Lb|; tol 0:
+    64 epsilons) from the explicit Euler guess. Returns the midpoint body angular velocity
+    w_m (B, 3); the exact update is then L_b' = cay(-dt w_m) L_b.
+    """
+    tol = tol if tol > 0 else 64.0 * float(jnp.finfo(Lb.dtype).eps)
+    h = jnp.broadcast_to(jnp.asarray(dt, Lb.dtype), Lb.shape[:-1])
+    Y = _midpoint_momentum(inv_inertia, Lb, h, int(iterations), float(tol))
+    return mv(inv_inertia, 0.5 * (Lb + Y))
+
+
+def free_rotation(scene, Lb, dt, integ: ImplicitMidpoint):
+    """Body-frame rotation increment dq (B, 4) of the torque-free motion over dt, by
+    ``ceil(dt |omega| / max_angle)`` (clipped to [1, max_substeps]) midpoint sub-steps."""
+    dtype = Lb.dtype
+    inv_i = scene.inv_inertia_body
+    tol = _tol(integ, dtype)
+    iters = int(integ.newton_iters)
+    nmax = int(integ.max_substeps)
+    dt = jnp.asarray(dt, dtype)
+    wn = jnp.sqrt(jnp.sum(mv(inv_i, Lb) ** 2, -1))
+    n = jnp.clip(jnp.ceil(jax.lax.stop_gradient(dt * wn) / integ.max_angle), 1, nmax)
+    h = dt / n
+    one = quat.identity(Lb.shape[:-1], dtype)
+
+    def sub(Lb_, dq, active):
+        Y = _midpoint_momentum(inv_i, Lb_, h, iters, tol)
+        r = quat.cayley(h[:, None] * mv(inv_i, 0.5 * (Lb_ + Y)))
+        r = jnp.where(active[:, None], r, one)
+        return quat.rotate(quat.conjugate(r), Lb_), quat.multiply(dq, r)
+
+    Lb1, dq = sub(Lb, one, jnp.ones(Lb.shape[:-1], bool))
+    if nmax == 1:
+        return dq
+
+    def loop(i, c):
+        return jax.lax.cond(i < jnp.max(n), lambda c: sub(c[0], c[1], i < n), lambda c: c, c)
+
+    _, dq = jax.lax.fori_loop(1, nmax, loop, (Lb1, dq))
+    return dq
+
+
+def implicit_midpoint_step(scene, state, dt, integ=None):
+    integ = integ if isinstance(integ, ImplicitMidpoint) else ImplicitMidpoint()
+    kin = scene.kinematics(state)
+    P, L, push = kick(scene, state, dt, kin)
+    v = P / scene.mass[:, None]
+    if push is not None:
+        v = v + push[0]
+    x = state.x + dt * v
+    Lb = mv(jnp.swapaxes(kin.R, -1, -2), L)
+    q = quat.normalize(quat.multiply(state.q, free_rotation(scene, Lb, dt, integ)))
+    if push is not None:       # position-only correction of the contact (no momentum)
+        q = quat.normalize(quat.multiply(quat.exp(dt * push[1]), q))
+    return RigidState(x=x, q=q, P=P, L=L, t=state.t + dt)
