@@ -12,10 +12,10 @@ G = 9.8
 
 def test_box_dropped_on_ground_rests_on_a_face():
     size = np.array([0.2, 0.3, 0.4])
-    scene = rb.make_scene([rb.box(size, density=500.0)], effects=[rb.Gravity()],
-                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.6))
+    scene = rb.RigidScene.create([rb.box(size, density=500.0)], effects=[rb.Gravity.create()],
+                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.3, friction=0.6))
     q0 = rb.quat.from_axis_angle(jnp.array([1.0, 0.5, 0.2]), 0.7)[None]
-    s0 = scene.init_state(x=[[0.0, 0.6, 0.0]], q=q0, omega=[[2.0, -1.0, 3.0]], v=[[0.5, 0.0, 0.0]])
+    s0 = scene.initial_state(x=[[0.0, 0.6, 0.0]], q=q0, omega=[[2.0, -1.0, 3.0]], v=[[0.5, 0.0, 0.0]])
     diag = jax.jit(lambda s: (scene.energy(s), scene.min_gap(s), jnp.sum(scene.kinetic_energy(s))))
 
     @jax.jit
@@ -38,9 +38,9 @@ def test_box_dropped_on_ground_rests_on_a_face():
 
 def test_sphere_bounces_to_restitution_height():
     e, h0, r = 0.6, 1.0, 0.1
-    scene = rb.make_scene([rb.sphere(r, density=1000.0)], effects=[rb.Gravity()],
-                          contact=rb.ImpulseContact((rb.Plane(),), restitution=e, friction=0.5, bounce_speed=0.05))
-    s0 = scene.init_state(x=[[0.0, h0 + r, 0.0]])
+    scene = rb.RigidScene.create([rb.sphere(r, density=1000.0)], effects=[rb.Gravity.create()],
+                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=e, friction=0.5, bounce_speed=0.05))
+    s0 = scene.initial_state(x=[[0.0, h0 + r, 0.0]])
     y = np.asarray(jax.jit(lambda s: jaxpba.simulate(scene, s, 1e-3, 1200, save=lambda s: s.x[0, 1]).frames)(s0)) - r
     i = int(np.argmin(y[:600]))                             # first impact ~ 0.45 s
     assert y[i] > -1e-9
@@ -50,11 +50,11 @@ def test_sphere_bounces_to_restitution_height():
 def test_sphere_collider_and_spin_transfer_with_friction():
     # a ball rolling off a fixed sphere stays outside it; a spinning ball dropped on a
     # rough ground picks up linear velocity from its spin (Coulomb friction)
-    obstacle = rb.SphereCollider(center=jnp.array([0.0, 0.0, 0.0]), radius=jnp.asarray(1.0))
-    scene = rb.make_scene([rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity()],
-                          contact=rb.ImpulseContact((rb.Plane(offset=jnp.asarray(-2.0)), obstacle),
+    obstacle = jaxpba.Sphere.create([0.0, 0.0, 0.0], 1.0)
+    scene = rb.RigidScene.create([rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity.create()],
+                          contact=rb.ImpulseContact.create((rb.Plane.create(offset=-2.0), obstacle),
                                                     restitution=0.0, friction=0.8))
-    s0 = scene.init_state(x=[[0.35, 1.05, 0.0], [3.0, -1.8, 0.0]], omega=[[0.0, 0.0, 0.0], [0.0, 0.0, -20.0]])
+    s0 = scene.initial_state(x=[[0.35, 1.05, 0.0], [3.0, -1.8, 0.0]], omega=[[0.0, 0.0, 0.0], [0.0, 0.0, -20.0]])
 
     @jax.jit
     def roll(s):
@@ -73,12 +73,12 @@ def test_sphere_collider_and_spin_transfer_with_friction():
 
 @pytest.fixture(scope="module")
 def penalty():
-    pc = rb.PenaltyContact((rb.Plane(),), stiffness=2e4, restitution=0.5, friction=0.5, smoothing=1e-3)
-    scene = rb.make_scene([rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity(), pc])
+    pc = rb.PenaltyContact.create((rb.Plane.create(),), stiffness=2e4, restitution=0.5, friction=0.5, smoothing=1e-3)
+    scene = rb.RigidScene.create([rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity.create(), pc])
 
     @jax.jit
     def final_pose(scene, v0):
-        s = scene.init_state(x=[[0.0, 0.4, 0.0]], v=v0)
+        s = scene.initial_state(x=[[0.0, 0.4, 0.0]], v=v0)
         tr = jaxpba.simulate(scene, s, 5e-4, 1000, integrator="symplectic_euler", save=lambda s: s.x[0, 1])
         return tr.final.x[0, 1] + tr.final.x[0, 0], tr.frames
     return scene, final_pose
@@ -108,22 +108,24 @@ def test_impulse_contact_vmapped_ensemble():
     # convex mesh bodies (a tetrahedron): its vertices collide; vmap over drop heights
     V = 0.3 * np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     tet = rb.from_mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]), density=500.0)
-    scene = rb.make_scene([tet], effects=[rb.Gravity()],
-                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.2, friction=0.5))
+    scene = rb.RigidScene.create([tet], effects=[rb.Gravity.create()],
+                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.2, friction=0.5))
     heights = jnp.array([0.3, 0.5, 0.8, 1.0])
-    s0 = scene.init_state(x=[[0.0, 0.5, 0.0]], omega=[[1.0, 2.0, 0.5]])
+    s0 = scene.initial_state(x=[[0.0, 0.5, 0.0]], omega=[[1.0, 2.0, 0.5]])
     run = jax.jit(jax.vmap(lambda h: jaxpba.simulate(scene, s0.replace(x=s0.x.at[0, 1].set(h)), 2e-3, 1000).final))
     out = run(heights)
     gaps = jax.jit(jax.vmap(scene.min_gap))(out)
     np.testing.assert_allclose(gaps, 0.0, atol=1e-5)                  # resting on the ground
-    assert np.abs(np.asarray(out.P)).max() < 1e-5 and np.abs(np.asarray(out.L)).max() < 1e-5
+    v = np.asarray(jax.vmap(scene.velocity)(out))
+    w = np.asarray(jax.vmap(scene.omega)(out))
+    assert np.abs(v).max() < 1e-5 and np.abs(w).max() < 1e-5                  # at rest (m/s, rad/s)
 
 
 def test_float32_scene_stays_float32_and_rests():
     f32 = jnp.float32
-    scene = rb.make_scene([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity()],
-                          contact=rb.ImpulseContact((rb.Plane(),), restitution=0.3, friction=0.6), dtype=f32)
-    s0 = scene.init_state(x=[[0.0, 0.5, 0.0]], q=rb.quat.from_axis_angle(jnp.array([1.0, 0.0, 1.0]), 0.5)[None],
+    scene = rb.RigidScene.create([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity.create()],
+                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.3, friction=0.6), dtype=f32)
+    s0 = scene.initial_state(x=[[0.0, 0.5, 0.0]], q=rb.quat.from_axis_angle(jnp.array([1.0, 0.0, 1.0]), 0.5)[None],
                           omega=[[1.0, 2.0, 0.0]])
     out = jax.jit(lambda s: jaxpba.simulate(scene, s, 2e-3, 1000).final)(s0)
     assert all(a.dtype == f32 for a in jax.tree_util.tree_leaves(out))

@@ -13,7 +13,7 @@ I0 = np.diag([1.0, 2.0, 3.0])          # asymmetric top, kg m^2
 
 @pytest.fixture(scope="module")
 def top():
-    return rb.make_scene([rb.custom(1.0, I0)])
+    return rb.RigidScene.create([rb.custom(1.0, I0)])
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +43,8 @@ def run(top):
 
 def test_torque_free_stable_step_conserves_L_and_energy(top, run, diag):
     # fast spin about the unstable middle axis: flips repeatedly (the hard case)
-    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
-    traj = run("stable", 10_000, 100)(top, s0, 1e-2)
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
+    traj = run("implicit_midpoint", 10_000, 100)(top, s0, 1e-2)
     L = np.asarray(traj.frames.L[:, 0])
     rel = np.abs(L - L[0]).max() / np.linalg.norm(L[0])
     assert rel < 1e-10
@@ -58,9 +58,9 @@ def test_torque_free_stable_step_conserves_L_and_energy(top, run, diag):
 
 
 def test_explicit_gyroscopic_term_gains_energy(top, run, diag):
-    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
-    exp_ = run("explicit", 1000, 100)(top, s0, 1e-2)
-    st = run("stable", 1000, 100)(top, s0, 1e-2)
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
+    exp_ = run("explicit_gyroscopic", 1000, 100)(top, s0, 1e-2)
+    st = run("implicit_midpoint", 1000, 100)(top, s0, 1e-2)
     E_exp = np.asarray(diag(exp_.frames)[0])
     E_st = np.asarray(diag(st.frames)[0])
     assert np.all(np.diff(E_exp) > 0)                       # monotone gain
@@ -71,8 +71,8 @@ def test_explicit_gyroscopic_term_gains_energy(top, run, diag):
 
 
 def test_symplectic_euler_and_rk4_step_world_L(top, run):
-    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
-    for name in ("symplectic_euler", "rk4", "stable"):
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    for name in ("symplectic_euler", "rk4", "implicit_midpoint"):
         traj = run(name, 1000, 100)(top, s0, 1e-2)
         L = np.asarray(traj.frames.L[:, 0])
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
@@ -81,22 +81,22 @@ def test_symplectic_euler_and_rk4_step_world_L(top, run):
 def test_rk4_and_stable_converge_at_their_order(top, run):
     # orientation error at T = 1 s for dt = 0.01 and 0.005 against rk4 at dt = 0.001,
     # reusing the compiled 1000-step rollouts (frames every 100 steps)
-    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
     ref = run("rk4", 1000, 100)(top, s0, 1e-3).frames.q[10]            # t = 1.0
     err = {}
-    for name in ("rk4", "stable"):
+    for name in ("rk4", "implicit_midpoint"):
         qa = run(name, 1000, 100)(top, s0, 1e-2).frames.q[1]           # t = 1.0
         qb = run(name, 1000, 100)(top, s0, 5e-3).frames.q[2]           # t = 1.0
         err[name] = [float(rb.quat.angle_between(q, ref)[0]) for q in (qa, qb)]
     assert 13 < err["rk4"][0] / err["rk4"][1] < 19            # 2^4: fourth order
-    assert 3.6 < err["stable"][0] / err["stable"][1] < 4.4    # 2^2: second order (implicit midpoint)
+    assert 3.6 < err["implicit_midpoint"][0] / err["implicit_midpoint"][1] < 4.4    # 2^2: second order (implicit midpoint)
 
 
 def test_tennis_racket_flip_only_about_middle_axis():
     eps = 0.1
-    scene = rb.make_scene([rb.custom(1.0, I0)] * 3)
+    scene = rb.RigidScene.create([rb.custom(1.0, I0)] * 3)
     w0 = np.array([[10.0, eps, eps], [eps, 10.0, eps], [eps, eps, 10.0]])
-    s0 = scene.init_state(x=np.zeros((3, 3)), omega=w0)
+    s0 = scene.initial_state(x=np.zeros((3, 3)), omega=w0)
     traj = jax.jit(lambda s: jaxpba.simulate(scene, s, 5e-3, 2000, save_every=10))(s0)
     wb = np.asarray(jax.jit(jax.vmap(scene.body_omega))(traj.frames))  # (F, 3 bodies, 3)
     ratio = np.stack([wb[:, k, k] / w0[k, k] for k in range(3)], axis=1)
@@ -106,11 +106,11 @@ def test_tennis_racket_flip_only_about_middle_axis():
 
 def test_free_fall_with_spin_parabola_and_constant_L():
     g = np.array([0.0, -9.8, 0.0])
-    scene = rb.make_scene([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity()])
+    scene = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity.create()])
     x0, v0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
-    s0 = scene.init_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
+    s0 = scene.initial_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
     dt, n = 1e-2, 100
-    for name in ("stable", "rk4"):
+    for name in ("implicit_midpoint", "rk4"):
         traj = jax.jit(lambda s: jaxpba.simulate(scene, s, dt, n, integrator=name, save_every=10))(s0)
         t = np.asarray(traj.times)[:, None]
         exact = x0 + v0 * t + 0.5 * g * t ** 2
@@ -125,27 +125,27 @@ def test_free_fall_with_spin_parabola_and_constant_L():
 def test_point_force_gives_torque_and_damping_decays():
     f_pt = np.array([0.0, 2.0, 0.0])
     r0 = np.array([0.5, 0.0, 0.0])
-    eff = rb.PointForce(body=(0,), point=jnp.asarray([r0]), fn=lambda t, p, v, prm: prm, params=jnp.asarray([f_pt]))
-    scene = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[eff, rb.Damping(linear=0.5, angular=2.0)])
-    s0 = scene.init_state(x=[[0.0, 0.0, 0.0]], v=[[1.0, 0.0, 0.0]], omega=[[0.0, 0.0, 1.0]])
+    eff = rb.PointForce.create(body=(0,), point=jnp.asarray([r0]), fn=lambda t, p, v, prm: prm, params=jnp.asarray([f_pt]))
+    scene = rb.RigidScene.create([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[eff, rb.Damping.create(linear=0.5, angular=2.0)])
+    s0 = scene.initial_state(x=[[0.0, 0.0, 0.0]], v=[[1.0, 0.0, 0.0]], omega=[[0.0, 0.0, 1.0]])
     f, tau = scene.wrench(s0)
     np.testing.assert_allclose(f, [f_pt - 0.5 * np.array([1.0, 0, 0])], atol=1e-12)
     np.testing.assert_allclose(tau, [np.cross(r0, f_pt) - 2.0 * np.asarray(s0.L[0])], atol=1e-12)
-    spin = rb.ForceTorque(fn=lambda t, x, q, v, w, prm: (prm[0], prm[1]), params=(jnp.ones(3), jnp.arange(3.0)))
-    f2, tau2 = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[spin]).wrench(s0)
+    spin = rb.ForceTorque.create(fn=lambda t, x, q, v, w, prm: (prm[0], prm[1]), params=(jnp.ones(3), jnp.arange(3.0)))
+    f2, tau2 = rb.RigidScene.create([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[spin]).wrench(s0)
     np.testing.assert_allclose(f2, [[1.0, 1.0, 1.0]])
     np.testing.assert_allclose(tau2, [[0.0, 1.0, 2.0]])
-    free = rb.make_scene([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[rb.Damping(linear=0.5, angular=2.0)])
+    free = rb.RigidScene.create([rb.box((1.0, 1.0, 1.0), mass=1.0)], effects=[rb.Damping.create(linear=0.5, angular=2.0)])
     out = jaxpba.simulate(free, s0, 1e-3, 1000).final
     np.testing.assert_allclose(out.P, s0.P * (1 - 0.5e-3) ** 1000, rtol=1e-10)   # kick: (1 - c dt)^n
     np.testing.assert_allclose(out.L, s0.L * (1 - 2e-3) ** 1000, rtol=1e-10)
 
 
 def test_vmap_over_scenes_and_no_unused_effects_in_jaxpr(top):
-    s0 = top.init_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
     masses = jnp.array([[1.0], [2.0], [3.0]])
     fn = jax.jit(jax.vmap(lambda m: jaxpba.simulate(top.replace(mass=m), s0.replace(P=s0.P + 1.0), 1e-2, 10).final.x))
     x = np.asarray(fn(masses))
     np.testing.assert_allclose(x[:, 0, 0], 0.1 / np.asarray(masses[:, 0]), rtol=1e-12)
-    text = str(jax.make_jaxpr(lambda s: top.step(s, 1e-2, "stable"))(s0))
+    text = str(jax.make_jaxpr(lambda s: top.step(s, 1e-2, "implicit_midpoint"))(s0))
     assert "logistic" not in text and "scatter" not in text     # no contact, no spring code

@@ -11,12 +11,12 @@ import jaxpba.rigid as rb
 @pytest.fixture(scope="module")
 def setup():
     # a force fixed on the body (not at the centre of mass): the motion depends on mass and inertia
-    push = rb.PointForce(body=(0,), point=jnp.array([[0.1, 0.2, 0.3]]),
+    push = rb.PointForce.create(body=(0,), point=jnp.array([[0.1, 0.2, 0.3]]),
                          fn=lambda t, p, v, prm: prm, params=jnp.array([[2.0, 1.0, -0.5]]))
-    scene = rb.make_scene([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity(), push])
+    scene = rb.RigidScene.create([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity.create(), push])
 
     def loss(scene, v0):
-        s = scene.init_state(x=[[0.0, 0.0, 0.0]], v=v0, omega=[[1.0, 2.0, 3.0]])
+        s = scene.initial_state(x=[[0.0, 0.0, 0.0]], v=v0, omega=[[1.0, 2.0, 3.0]])
         traj = jaxpba.simulate(scene, s, 1e-2, 60, save_every=60)
         return (jnp.sum(traj.final.x * jnp.array([1.0, 2.0, 3.0]))
                 + jnp.sum(traj.final.q * jnp.array([1.0, -1.0, 2.0, 0.5])))

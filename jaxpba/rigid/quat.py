@@ -19,8 +19,7 @@ _SMALL = 1e-12  # below this squared angle, Taylor series replace the closed for
 
 def identity(shape=(), dtype=None) -> jnp.ndarray:
     """Identity quaternion(s) of shape ``shape + (4,)``."""
-    q = jnp.zeros(tuple(shape) + (4,), dtype=dtype)
-    return q.at[..., 0].set(1.0)
+    return jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype=dtype), tuple(shape) + (4,))
 
 
 def multiply(a, b) -> jnp.ndarray:

@@ -241,7 +241,7 @@ class RigidScene:
         check_state(self, state, "state")
         integ = self.default_integrator if integrator is None else integrator
         _int.check_contact(self, integ)
-        if dt is None or V.is_tracer(dt) or V.is_tracer(state.L) or V.is_tracer(state.q):
+        if dt is None or any(V.is_tracer(a) for a in (dt, state.L, state.q, self.inertia)):
             return
         integ = _int.resolve(integ)
         if integ.name == "implicit_midpoint":
@@ -250,7 +250,11 @@ class RigidScene:
             return
         else:
             limit = 1.0
-        R = np.asarray(quat.to_matrix(state.q), np.float64)
+        q = np.asarray(state.q, np.float64)
+        w_, x_, y_, z_ = (q / np.linalg.norm(q, axis=-1, keepdims=True)).T      # host-side R(q)
+        R = np.stack([np.stack([1 - 2 * (y_ * y_ + z_ * z_), 2 * (x_ * y_ - w_ * z_), 2 * (x_ * z_ + w_ * y_)], -1),
+                      np.stack([2 * (x_ * y_ + w_ * z_), 1 - 2 * (x_ * x_ + z_ * z_), 2 * (y_ * z_ - w_ * x_)], -1),
+                      np.stack([2 * (x_ * z_ - w_ * y_), 2 * (y_ * z_ + w_ * x_), 1 - 2 * (x_ * x_ + y_ * y_)], -1)], -2)
         Ib = np.linalg.inv(np.asarray(self.inertia, np.float64))
         w = np.einsum("bij,bjk,blk,bl->bi", R, Ib, R, np.asarray(state.L, np.float64))
         a = float(np.max(np.linalg.norm(w, axis=-1))) * float(dt)
