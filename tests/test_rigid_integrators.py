@@ -1,0 +1,189 @@
+"""The shared integrator names in rigid scenes (physics of each), the implicit midpoint at
+large dt |omega|, preflight mismatch errors, and diagnostics of rigid and mixed scenes."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpba
+import jaxpba.rigid as rb
+
+COMMON = ("explicit_euler", "symplectic_euler", "implicit_euler", "rk4")
+G = np.array([0.0, -9.8, 0.0])
+
+
+def test_shared_names_resolve_to_objects():
+    for name in COMMON + ("implicit_midpoint", "explicit_gyroscopic"):
+        integ = rb.integrators.resolve(name)
+        assert integ.name == name and hash(integ) == hash(rb.integrators.resolve(integ))
+    assert isinstance(rb.integrators.resolve("implicit_midpoint"), rb.ImplicitMidpoint)
+    assert jaxpba.integrators.get("implicit_midpoint") == rb.ImplicitMidpoint()     # registered
+    assert rb.RigidScene.create([rb.sphere(1.0, mass=1.0)]).default_integrator == "implicit_midpoint"
+    with pytest.raises(ValueError, match="rigid scenes do not support 'verlet'; supported:"):
+        rb.integrators.resolve("verlet")
+    with pytest.raises(ValueError, match="ImplicitMidpoint.max_substeps: must be >= 1"):
+        rb.ImplicitMidpoint(max_substeps=0)
+
+
+def test_free_fall_of_a_spinning_box_with_each_shared_name():
+    # x_n against x0 + v0 t + g t^2 / 2: forward Euler lags by g dt t / 2, symplectic and
+    # backward Euler lead by g dt t / 2 (constant force), rk4 is exact; L stays constant
+    scene = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity.create()])
+    core = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[jaxpba.Gravity.create()])
+    x0, v0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
+    s0 = scene.initial_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
+    np.testing.assert_allclose(core.wrench(s0)[0], scene.wrench(s0)[0], rtol=1e-7)   # core gravity accepted
+    dt, n = 1e-2, 50
+    offset = {"explicit_euler": -0.5, "symplectic_euler": 0.5, "implicit_euler": 0.5, "rk4": 0.0}
+    for name in COMMON:
+        tr = jaxpba.simulate(scene, s0, dt, n, integrator=name, save_every=10)
+        t = np.asarray(tr.times)[:, None]
+        expect = x0 + v0 * t + 0.5 * G * t ** 2 + offset[name] * G * dt * t
+        np.testing.assert_allclose(np.asarray(tr.frames.x[:, 0]), expect, rtol=0, atol=1e-9, err_msg=name)
+        L = np.asarray(tr.frames.L[:, 0])
+        np.testing.assert_allclose(L, np.broadcast_to(L[0], L.shape), rtol=0, atol=1e-10, err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def oscillator():
+    # a body on a zero-length spring (ks [N/m]) from its centre to the origin: a linear
+    # oscillator with omega^2 = ks / M, no torque
+    M, w = 2.0, 3.0
+    spring = rb.PointSprings.create((0,), np.zeros((1, 3)), (-1,), np.zeros((1, 3)), ks=M * w * w, rest=0.0)
+    scene = rb.RigidScene.create([rb.custom(M, np.diag([1.0, 2.0, 3.0]))], effects=[spring])
+    return scene, scene.initial_state(x=[[0.3, -0.1, 0.2]], v=[[0.0, 0.5, 0.0]]), w
+
+
+def test_oscillator_energy_factors_of_each_shared_name(oscillator):
+    scene, s0, w = oscillator
+    dt, n = 0.05, 40
+    h2 = (w * dt) ** 2
+    for name in COMMON:
+        tr = jaxpba.simulate(scene, s0, dt, n, integrator=name)
+        E = np.asarray(jax.vmap(scene.energy)(tr.frames))
+        k = np.arange(n + 1)
+        if name == "explicit_euler":                   # gains exactly (1 + h^2 w^2) per step
+            np.testing.assert_allclose(E, E[0] * (1 + h2) ** k, rtol=1e-10)
+        elif name == "implicit_euler":                 # damps exactly 1 / (1 + h^2 w^2) per step
+            np.testing.assert_allclose(E, E[0] * (1 + h2) ** -k, rtol=1e-8)
+        elif name == "symplectic_euler":               # bounded, no drift
+            assert np.abs(E / E[0] - 1).max() < 1.5 * w * dt
+        else:                                          # rk4: fourth order, tiny loss
+            assert 0 < 1 - E[-1] / E[0] < 1e-3
+
+
+def test_torque_free_top_with_each_shared_name():
+    top = rb.RigidScene.create([rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))])
+    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 5.0, 0.2]])
+    out = {}
+    for name in COMMON:
+        tr = jaxpba.simulate(top, s0, 1e-2, 200, integrator=name, save_every=10)
+        L = np.asarray(tr.frames.L[:, 0])
+        assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-12, name   # no torque: L exact
+        out[name] = np.asarray(jax.vmap(top.kinetic_energy)(tr.frames)[:, 0])
+    E0 = out["rk4"][0]
+    assert np.all(np.diff(out["implicit_euler"]) < 0)                  # backward Euler damps...
+    assert out["implicit_euler"][-1] > 0.5 * E0                         # ...and stays bounded
+    assert np.abs(out["rk4"] / E0 - 1).max() < 1e-6
+    assert out["explicit_euler"][-1] > E0                               # forward Euler gains
+
+
+def test_implicit_euler_gradients_match_finite_differences(oscillator):
+    scene, s0, _ = oscillator
+
+    def loss(v):
+        f = jaxpba.simulate(scene, s0.replace(P=v * scene.mass[:, None]), 0.05, 10, integrator="implicit_euler").final
+        return f.x[0, 0] + f.x[0, 1] ** 2
+    v0 = jnp.array([[0.2, 0.5, 0.0]])
+    g = jax.grad(loss)(v0)
+    for k in range(2):
+        e = jnp.zeros_like(v0).at[0, k].set(1e-6)
+        np.testing.assert_allclose(g[0, k], (loss(v0 + e) - loss(v0 - e)) / 2e-6, rtol=1e-6)
+
+
+def test_implicit_midpoint_keeps_energy_at_dt_omega_5():
+    # 32 random spin axes at dt |omega| = 5: the sub-stepped midpoint keeps the kinetic
+    # energy to round-off; with one sub-step (the old behaviour) Newton fails for some
+    B = 32
+    rng = np.random.default_rng(1)
+    w = rng.normal(size=(B, 3))
+    w = 5.0 * w / np.linalg.norm(w, axis=1, keepdims=True)
+    scene = rb.RigidScene.create([rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))] * B)
+    s0 = scene.initial_state(x=np.zeros((B, 3)), omega=w)
+    for integ, ok in ((rb.ImplicitMidpoint(), True), (rb.ImplicitMidpoint(max_substeps=1), False)):
+        with pytest.warns(UserWarning, match="exceeds 1") if not ok else _nowarn():
+            tr = jaxpba.simulate(scene, s0, 1.0, 10, integrator=integ)
+        E = np.asarray(jax.vmap(scene.kinetic_energy)(tr.frames))
+        err = np.abs(E / E[0] - 1).max()
+        L = np.asarray(tr.frames.L)
+        assert np.abs(L - L[0]).max() < 1e-12
+        if ok:
+            assert err < 1e-10
+        else:
+            assert err > 1e-3
+
+
+class _nowarn:
+    def __enter__(self):
+        import warnings
+        self._c = warnings.catch_warnings()
+        self._c.__enter__()
+        warnings.simplefilter("error", UserWarning)
+
+    def __exit__(self, *a):
+        return self._c.__exit__(*a)
+
+
+def test_preflight_names_the_mismatch():
+    scene = rb.RigidScene.create([rb.sphere(0.1, mass=1.0)] * 2, effects=[rb.Gravity.create()])
+    s0 = scene.initial_state(x=np.zeros((2, 3)))
+    particles = jaxpba.Scene.create(np.zeros((2, 3)), mass=1.0, dtype=np.float64)
+    with pytest.raises(ValueError, match="state: expected a RigidState for a RigidScene, got ParticleState"):
+        jaxpba.simulate(scene, particles.initial_state(), 1e-3, 2)
+    other = rb.RigidScene.create([rb.sphere(0.1, mass=1.0)] * 3).initial_state(x=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"state.x: expected shape \(2, 3\) for this scene's 2 bodies, got \(3, 3\)"):
+        jaxpba.simulate(scene, other, 1e-3, 2)
+    f32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32), s0)
+    with pytest.raises(ValueError, match="state.x: dtype float32 does not match the scene's float64"):
+        jaxpba.simulate(scene, f32, 1e-3, 2)
+    with pytest.raises(ValueError, match="rigid scenes do not support 'verlet'"):
+        jaxpba.simulate(scene, s0, 1e-3, 2, integrator="verlet")
+    fast = scene.initial_state(x=np.zeros((2, 3)), omega=[[0.0, 200.0, 0.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"dt \|omega\| = 2 rad per step exceeds 1 for 'symplectic_euler'"):
+        scene.preflight(fast, 1e-2, integrator="symplectic_euler", check=True)
+    # mixed scenes: the family and both parts
+    mixed = rb.MixedScene.create(particles, scene)
+    ms = mixed.initial_state(particles.initial_state(), s0)
+    with pytest.raises(ValueError, match="state: expected a MixedState for a MixedScene, got RigidState"):
+        jaxpba.simulate(mixed, s0, 1e-3, 2)
+    with pytest.raises(ValueError, match=r"state.rigid.x: expected shape \(2, 3\)"):
+        jaxpba.simulate(mixed, ms.replace(rigid=other), 1e-3, 2)
+    with pytest.raises(ValueError, match="a pair"):
+        jaxpba.simulate(mixed, ms, 1e-3, 2, integrator="rk4")
+
+
+def test_diagnostics_of_rigid_and_mixed_scenes_match_energy():
+    spring = rb.PointSprings.create((0,), [[0.05, 0.0, 0.0]], (1,), np.zeros((1, 3)), ks=20.0, kd=0.0, rest=0.4)
+    rigid = rb.RigidScene.create([rb.box((0.1, 0.2, 0.3), mass=1.0), rb.sphere(0.1, mass=2.0)],
+                                 effects=[rb.Gravity.create(), spring])
+    rs = rigid.initial_state(x=[[0.0, 1.0, 0.0], [0.5, 1.2, 0.0]], v=[[0.0, 1.0, 0.0], [0.3, 0.0, 0.0]],
+                             omega=[[1.0, 2.0, 0.5], [0.0, 0.0, 0.0]])
+    tr = jaxpba.simulate(rigid, rs, 1e-2, 20, save_every=5)
+    d = jaxpba.diagnostics(rigid, tr)
+    E = np.asarray(jax.vmap(rigid.energy)(tr.frames))
+    np.testing.assert_allclose(d["total"], E, rtol=1e-12)
+    np.testing.assert_allclose(d["kinetic"], np.asarray(jax.vmap(rigid.kinetic_energy)(tr.frames)).sum(1), rtol=1e-12)
+    np.testing.assert_allclose(d["potential"], d["gravity"] + d["point_springs"], rtol=1e-12)
+    np.testing.assert_allclose(d["gravity"][0], 9.8 * (1.0 * 1.0 + 2.0 * 1.2), rtol=1e-12)
+    P = np.asarray(d["linear_momentum"])
+    np.testing.assert_allclose(P[:, 1], P[0, 1] - 9.8 * 3.0 * np.asarray(tr.times), atol=1e-10)  # gravity impulse
+    assert d["total"].shape == (5,) and np.abs(E / E[0] - 1).max() < 1e-2
+    particles = jaxpba.Scene.create(np.array([[1.0, 1.0, 0.0]]), mass=0.5, dtype=np.float64,
+                                    effects=[jaxpba.Gravity.create()])
+    couple = rb.CouplingSprings.create((0,), (0,), [[0.05, 0.0, 0.0]], ks=30.0, rest=0.5)
+    mixed = rb.MixedScene.create(particles, rigid, [couple])
+    ms = mixed.initial_state(particles.initial_state(np.array([[1.0, 1.0, 0.0]])), rs)
+    trm = jaxpba.simulate(mixed, ms, 1e-2, 10, save_every=5)
+    dm = jaxpba.diagnostics(mixed, trm)
+    np.testing.assert_allclose(dm["total"], np.asarray(jax.vmap(mixed.energy)(trm.frames)), rtol=1e-12)
+    assert {"kinetic_particles", "kinetic_rigid", "rigid_gravity", "coupling", "gravity"} <= set(dm)
