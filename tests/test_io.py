@@ -66,8 +66,8 @@ def test_npz_plain_trees(tmp_path):
 def test_npz_rigid_and_fluid_states(tmp_path):
     rb = pytest.importorskip("jaxpba.rigid")
     fl = pytest.importorskip("jaxpba.fluids")
-    rs = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0)])
-    s0 = rs.init_state(x=[[0.0, 1.0, 0.0]], omega=[[0.1, 0.2, 0.3]])
+    rs = rb.RigidScene.create([rb.box((1.0, 2.0, 3.0), density=1.0)])
+    s0 = rs.initial_state(x=[[0.0, 1.0, 0.0]], omega=[[0.1, 0.2, 0.3]])
     rt = traj_of(stack([s0, s0.replace(x=s0.x + 1.0)]), [0.0, 0.1], final=s0)
     back = jio.load_npz(jio.save_npz(tmp_path / "rigid.npz", rt))
     assert type(back.frames) is type(s0)
@@ -160,8 +160,8 @@ def test_export_scenes(particles, tmp_path):
     assert len(paths) == 3 and jio.read_mesh_frames(paths)["faces"].shape == (12, 3)  # cube surface
 
     rb = pytest.importorskip("jaxpba.rigid")
-    rs = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0), rb.sphere(0.5, density=1.0)])
-    s0 = rs.init_state(x=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]])
+    rs = rb.RigidScene.create([rb.box((1.0, 2.0, 3.0), density=1.0), rb.sphere(0.5, density=1.0)])
+    s0 = rs.initial_state(x=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]])
     rt = traj_of(stack([s0, s0.replace(x=s0.x + 1.0)]), [0.0, 0.1])
     r = jio.read_mesh_frames(jio.export(rs, rt, tmp_path / "rigid.ply"))
     assert r["points"].shape[0] == 2
@@ -181,8 +181,8 @@ def test_export_mixed_scene(tmp_path):
     rb = pytest.importorskip("jaxpba.rigid")
     if not hasattr(rb, "MixedScene"):
         pytest.skip("no jaxpba.rigid.MixedScene")
-    rs = rb.make_scene([rb.box((1.0, 2.0, 3.0), density=1.0)])
-    s0 = rs.init_state(x=[[0.0, 1.0, 0.0]])
+    rs = rb.RigidScene.create([rb.box((1.0, 2.0, 3.0), density=1.0)])
+    s0 = rs.initial_state(x=[[0.0, 1.0, 0.0]])
     ps = jp.chain(3, gravity=None)
     scene = rb.MixedScene.create(ps, rs)
     frames = rb.MixedState(particles=stack([ps.initial_state()] * 2), rigid=stack([s0, s0]), t=jnp.asarray([0.0, 0.1]))

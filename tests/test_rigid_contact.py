@@ -132,3 +132,22 @@ def test_float32_scene_stays_float32_and_rests():
     assert float(jnp.sum(scene.kinetic_energy(out))) < 1e-6
     assert abs(float(scene.min_gap(out))) < 1e-4
     np.testing.assert_allclose(np.linalg.norm(np.asarray(out.q), axis=-1), 1.0, atol=1e-6)
+
+
+def test_penetration_is_resolved_without_adding_energy():
+    # boxes started 10 cm and 1 cm inside the ground and one centred 0.5 m below it: the
+    # split impulse moves them out (at most recovery_speed) without entering the momenta,
+    # so they end at rest on the surface, never rise above it, and never gain kinetic energy
+    size = np.array([0.2, 0.3, 0.4])
+    scene = rb.RigidScene.create([rb.box(size, density=500.0)] * 3, effects=[rb.Gravity.create()],
+                                 contact=rb.ImpulseContact.create([rb.Plane.create()], restitution=0.3, friction=0.6))
+    q = rb.quat.from_axis_angle(jnp.array([[1.0, 0.0, 0.0]] * 3), jnp.array([0.0, 0.05, 0.0]))
+    s0 = scene.initial_state(x=[[0.0, 0.15 - 0.1, 0.0], [1.0, 0.15 - 0.01, 0.0], [2.0, -0.5, 0.0]], q=q)
+    y, ke = jaxpba.simulate(scene, s0, 1e-3, 1500, save_every=10,
+                            save=lambda s: (s.x[:, 1], scene.kinetic_energy(s))).frames
+    y, ke = np.asarray(y), np.asarray(ke)
+    rest = size[1] / 2
+    assert y.max() <= rest + 1e-3                                   # never pops up
+    np.testing.assert_allclose(y[-1], rest, atol=1e-5)              # on the surface
+    assert ke.max() < 1e-6                                          # no energy from the push-out
+    assert y[10, 2] < 0                                             # bounded recovery speed (1 m/s)

@@ -165,9 +165,9 @@ def test_fem_mesh_2d_arrays(tmp_path):
 @pytest.fixture(scope="module")
 def rigid():
     rb = pytest.importorskip("jaxpba.rigid")
-    scene = rb.make_scene([rb.box((0.2, 0.4, 0.6), density=500.0), rb.sphere(0.2, density=500.0)],
-                          effects=[rb.Gravity()])
-    s0 = scene.init_state(x=[[0.0, 1.0, 0.0], [1.0, 1.5, 0.0]], omega=[[1.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
+    scene = rb.RigidScene.create([rb.box((0.2, 0.4, 0.6), density=500.0), rb.sphere(0.2, density=500.0)],
+                          effects=[rb.Gravity.create()])
+    s0 = scene.initial_state(x=[[0.0, 1.0, 0.0], [1.0, 1.5, 0.0]], omega=[[1.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
     states = []
     for k in range(3):
         ang = 0.3 * k

@@ -1,14 +1,14 @@
 """``python -m jaxpba.bench rigid [--quick] [--bodies 1024] [--steps 500]``
 
-1. Work-precision of the rigid integrators (``stable``, ``symplectic_euler``, ``rk4``,
-   ``explicit``) on the torque-free asymmetric top, I0 = diag(1, 2, 3) kg m^2, spun at
+1. Work-precision of the rigid integrators (``implicit_midpoint``, ``symplectic_euler``,
+   ``explicit_euler``, ``implicit_euler``, ``rk4``, ``explicit_gyroscopic``) on the torque-free asymmetric top, I0 = diag(1, 2, 3) kg m^2, spun at
    omega0 = (1, 6, 2) rad/s (near the unstable middle axis: it flips) for T = 10 s,
    float64. Errors at T against a float64 RK4 reference at dt = 1e-4 (its own error
    estimated by RK4 at dt = 2e-4): orientation angle [rad], world angular
    momentum and body-frame angular momentum (relative), kinetic energy (relative);
    against the best wall time of the jitted rollout. JSON + markdown + PNG in out_dir().
 2. Throughput of 1,024 boxes dropped on a ground plane (impulse contact, restitution 0.3,
-   friction 0.5, stable step, dt = 1e-3, float32) in body-steps/s: as one batched scene
+   friction 0.5, implicit-midpoint step, dt = 1e-3, float32) in body-steps/s: as one batched scene
    (bodies as the leading axis), as ``jax.vmap`` over 1,024 one-body scenes, and with
    the smooth penalty contact; the one-body scene alone is the baseline.
 """
@@ -24,7 +24,8 @@ import numpy as np
 from .. import simulate
 from .common import best_time, log, out_dir, report
 
-METHODS = ("stable", "symplectic_euler", "rk4", "explicit")
+METHODS = ("implicit_midpoint", "symplectic_euler", "explicit_euler", "implicit_euler", "rk4",
+           "explicit_gyroscopic")
 I0 = np.diag([1.0, 2.0, 3.0])
 W0 = np.array([[1.0, 6.0, 2.0]])
 T = 10.0
@@ -32,8 +33,8 @@ T = 10.0
 
 def _top():
     from .. import rigid as rb
-    scene = rb.make_scene([rb.custom(1.0, I0)], dtype=jnp.float64)
-    return scene, scene.init_state(x=np.zeros((1, 3)), omega=W0)
+    scene = rb.RigidScene.create([rb.custom(1.0, I0)], dtype=jnp.float64)
+    return scene, scene.initial_state(x=np.zeros((1, 3)), omega=W0)
 
 
 def _rollout(scene, state, dt, method):
@@ -108,7 +109,7 @@ def _write(results, ensemble, ref_check):
             ax.set_ylabel(lab)
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=8)
-        fig.suptitle("torque-free asymmetric top, T = 10 s (world L: exact for all but explicit)")
+        fig.suptitle("torque-free asymmetric top, T = 10 s (world L: exact for all but explicit_gyroscopic)")
         fig.tight_layout()
         png = od / "rigid.png"
         fig.savefig(png, dpi=90)
@@ -123,22 +124,20 @@ def ensemble(n, steps, dt=1e-3):
     from .. import rigid as rb
     f32 = jnp.float32
     rng = np.random.default_rng(0)
-    contact = rb.ImpulseContact((rb.Plane(normal=jnp.asarray([0.0, 1.0, 0.0], f32), offset=jnp.asarray(0.0, f32)),),
-                                restitution=0.3, friction=0.5)
-    g = [rb.Gravity(g=jnp.asarray([0.0, -9.8, 0.0], f32))]
+    contact = rb.ImpulseContact.create([rb.Plane.create()], restitution=0.3, friction=0.5)
+    g = [rb.Gravity.create(dtype=f32)]
     body = rb.box((0.2, 0.3, 0.4), density=500.0)
     x = np.c_[rng.uniform(-5, 5, n), rng.uniform(0.4, 1.0, n), rng.uniform(-5, 5, n)]
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w = rng.normal(size=(n, 3)) * 3.0
-    batched = rb.make_scene([body] * n, effects=g, contact=contact, dtype=f32)
-    sb = batched.init_state(x=x, q=q, omega=w)
-    single = rb.make_scene([body], effects=g, contact=contact, dtype=f32)
+    batched = rb.RigidScene.create([body] * n, effects=g, contact=contact, dtype=f32)
+    sb = batched.initial_state(x=x, q=q, omega=w)
+    single = rb.RigidScene.create([body], effects=g, contact=contact, dtype=f32)
     ss = jax.tree_util.tree_map(lambda a: a if a.ndim == 0 else a[:1], sb)
     vm_states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + a.shape) if a.ndim == 0 else a[:, None], sb)
-    pen = rb.PenaltyContact(contact.colliders, stiffness=jnp.asarray(2e4, f32), restitution=jnp.asarray(0.3, f32),
-                            friction=jnp.asarray(0.5, f32), smoothing=jnp.asarray(1e-3, f32))
-    penalty = rb.make_scene([body] * n, effects=g + [pen], dtype=f32)
+    pen = rb.PenaltyContact.create(contact.colliders, stiffness=2e4, restitution=0.3, friction=0.5, smoothing=1e-3)
+    penalty = rb.RigidScene.create([body] * n, effects=g + [pen], dtype=f32)
 
     run = lambda sc, s: simulate(sc, s, jnp.asarray(dt, f32), steps, save_every=steps).final
     variants = [("single_body", 1, jax.jit(run), (single, ss)),
