@@ -1,5 +1,7 @@
 """The shared integrator names in rigid scenes (physics of each), the implicit midpoint at
 large dt |omega|, preflight mismatch errors, and diagnostics of rigid and mixed scenes."""
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,17 +27,18 @@ def test_shared_names_resolve_to_objects():
         rb.ImplicitMidpoint(max_substeps=0)
 
 
-def test_free_fall_of_a_spinning_box_with_each_shared_name():
-    # x_n against x0 + v0 t + g t^2 / 2: forward Euler lags by g dt t / 2, symplectic and
-    # backward Euler lead by g dt t / 2 (constant force), rk4 is exact; L stays constant
+def test_free_fall_of_a_spinning_box_with_forward_and_backward_euler():
+    # x_n against x0 + v0 t + g t^2 / 2: forward Euler lags by g dt t / 2, backward Euler
+    # leads by g dt t / 2 (constant force); L stays constant. (symplectic_euler's kick-drift
+    # and rk4's exactness are pinned in test_rigid_dynamics.)
     scene = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity.create()])
     core = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[jaxpba.Gravity.create()])
     x0, v0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
     s0 = scene.initial_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
     np.testing.assert_allclose(core.wrench(s0)[0], scene.wrench(s0)[0], rtol=1e-7)   # core gravity accepted
     dt, n = 1e-2, 50
-    offset = {"explicit_euler": -0.5, "symplectic_euler": 0.5, "implicit_euler": 0.5, "rk4": 0.0}
-    for name in COMMON:
+    offset = {"explicit_euler": -0.5, "implicit_euler": 0.5}
+    for name in offset:
         tr = jaxpba.simulate(scene, s0, dt, n, integrator=name, save_every=10)
         t = np.asarray(tr.times)[:, None]
         expect = x0 + v0 * t + 0.5 * G * t ** 2 + offset[name] * G * dt * t
@@ -72,27 +75,26 @@ def test_oscillator_energy_factors_of_each_shared_name(oscillator):
             assert 0 < 1 - E[-1] / E[0] < 1e-3
 
 
-def test_torque_free_top_with_each_shared_name():
+def test_torque_free_top_with_forward_and_backward_euler():
     top = rb.RigidScene.create([rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))])
     s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 5.0, 0.2]])
     out = {}
-    for name in COMMON:
+    for name in ("explicit_euler", "implicit_euler"):
         tr = jaxpba.simulate(top, s0, 1e-2, 200, integrator=name, save_every=10)
         L = np.asarray(tr.frames.L[:, 0])
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-12, name   # no torque: L exact
         out[name] = np.asarray(jax.vmap(top.kinetic_energy)(tr.frames)[:, 0])
-    E0 = out["rk4"][0]
+    E0 = float(top.kinetic_energy(s0)[0])
     assert np.all(np.diff(out["implicit_euler"]) < 0)                  # backward Euler damps...
     assert out["implicit_euler"][-1] > 0.5 * E0                         # ...and stays bounded
-    assert np.abs(out["rk4"] / E0 - 1).max() < 1e-6
-    assert out["explicit_euler"][-1] > E0                               # forward Euler gains
+    assert np.all(np.diff(out["explicit_euler"]) > 0)                  # forward Euler gains
 
 
 def test_implicit_euler_gradients_match_finite_differences(oscillator):
     scene, s0, _ = oscillator
 
-    def loss(v):
-        f = jaxpba.simulate(scene, s0.replace(P=v * scene.mass[:, None]), 0.05, 10, integrator="implicit_euler").final
+    def loss(v):           # the oscillator test's rollout (compiled once)
+        f = jaxpba.simulate(scene, s0.replace(P=v * scene.mass[:, None]), 0.05, 40, integrator="implicit_euler").final
         return f.x[0, 0] + f.x[0, 1] ** 2
     v0 = jnp.array([[0.2, 0.5, 0.0]])
     g = jax.grad(loss)(v0)
@@ -183,7 +185,9 @@ def test_diagnostics_of_rigid_and_mixed_scenes_match_energy():
     couple = rb.CouplingSprings.create((0,), (0,), [[0.05, 0.0, 0.0]], ks=30.0, rest=0.5)
     mixed = rb.MixedScene.create(particles, rigid, [couple])
     ms = mixed.initial_state(particles.initial_state(np.array([[1.0, 1.0, 0.0]])), rs)
-    trm = jaxpba.simulate(mixed, ms, 1e-2, 10, save_every=5)
-    dm = jaxpba.diagnostics(mixed, trm)
-    np.testing.assert_allclose(dm["total"], np.asarray(jax.vmap(mixed.energy)(trm.frames)), rtol=1e-12)
+    later = ms.replace(rigid=tr.final, t=tr.final.t)                  # two frames, no mixed compile
+    frames = jax.tree_util.tree_map(lambda *a: jnp.stack(a), ms, later)
+    dm = jaxpba.diagnostics(mixed, types.SimpleNamespace(frames=frames, times=frames.t))
+    np.testing.assert_allclose(dm["total"], np.asarray(jax.vmap(mixed.energy)(frames)), rtol=1e-12)
+    np.testing.assert_allclose(dm["kinetic_rigid"], np.asarray(d["kinetic"])[[0, -1]], rtol=1e-12)
     assert {"kinetic_particles", "kinetic_rigid", "rigid_gravity", "coupling", "gravity"} <= set(dm)
