@@ -10,9 +10,10 @@ gyroscopic step. Second order.
 The 3 x 3 midpoint equation F(Y) = Y - L_b - h (M x I0^-1 M) = 0, M = (L_b + Y)/2 is
 solved per body by Newton from the explicit Euler guess, in a ``lax.while_loop`` until
 ``|F| <= tol |L_b|`` or ``newton_iters`` iterations. Newton from that guess converges in
-3-5 iterations while h |omega| <= 2 rad, but fails to converge for a fraction of
-orientations beyond (at h |omega| = 5 it missed in 8% of random spins even after 50
-iterations, losing 15-22% of the kinetic energy): so a body whose dt |omega| exceeds
+3-5 iterations while h |omega| <= 2 rad (measured on random spins of I0 = diag(1, 2, 3)),
+but not always beyond: at h |omega| = 5 it failed for 6% of random spin axes even with
+50 iterations (the single fixed-count solve used before lost 15-22% of the kinetic
+energy there). So a body whose dt |omega| exceeds
 ``max_angle`` takes ``ceil(dt |omega| / max_angle)`` midpoint sub-steps of h = dt / n
 (at most ``max_substeps``; a ``fori_loop`` of static length whose unused sub-steps are
 skipped by ``lax.cond``). The composition is still an energy- and momentum-conserving
