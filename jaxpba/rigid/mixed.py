@@ -24,7 +24,7 @@ from ..effects import Effect
 from ..scene import ParticleState, Scene
 from . import integrators as _int
 from .effects import spring_params
-from .scene import RigidScene, check_state
+from .scene import RigidScene, check_state, energy_totals
 from .state import RigidState
 
 __all__ = ["CouplingSprings", "MixedScene", "MixedState"]
@@ -219,7 +219,6 @@ class MixedScene:
         m = self.particles.mass * self.particles.free
         kp = 0.5 * jnp.sum(m[:, None] * ps.v ** 2)
         rr = self.rigid.energy_report(rs)
-        out = {"kinetic": kp + rr["kinetic"], "kinetic_particles": kp, "kinetic_rigid": rr["kinetic"]}
         pots = dict(self.particles.energies(ps.x))
         for lab, v in self.rigid.energies(rs).items():
             pots[f"rigid_{lab}"] = v
@@ -229,12 +228,8 @@ class MixedScene:
             for cp in self.couplings:
                 c = c + cp.energy(ps, self.rigid, rs, kin)
             pots["coupling"] = c
-        out.update(pots)
-        pot = jnp.zeros((), rs.x.dtype)
-        for v in pots.values():
-            pot = pot + v
-        out["potential"] = pot
-        out["total"] = out["kinetic"] + pot
+        out = energy_totals({"kinetic": kp + rr["kinetic"], "kinetic_particles": kp, "kinetic_rigid": rr["kinetic"]},
+                            pots, rs.x.dtype)
         out["linear_momentum"] = self.linear_momentum(state)
         return out
 

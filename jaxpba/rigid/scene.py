@@ -156,14 +156,8 @@ class RigidScene:
         kin = self.kinematics(state)
         lin = 0.5 * jnp.sum(jnp.sum(state.P ** 2, -1) / self.mass)
         ang = 0.5 * jnp.sum(state.L * kin.omega)
-        out = {"kinetic": lin + ang, "kinetic_linear": lin, "kinetic_angular": ang}
-        pots = self.energies(state)
-        out.update(pots)
-        pot = jnp.zeros((), state.x.dtype)
-        for v in pots.values():
-            pot = pot + v
-        out["potential"] = pot
-        out["total"] = out["kinetic"] + pot
+        out = energy_totals({"kinetic": lin + ang, "kinetic_linear": lin, "kinetic_angular": ang},
+                            self.energies(state), state.x.dtype)
         out["linear_momentum"] = self.linear_momentum(state)
         out["angular_momentum"] = self.angular_momentum(state)
         return out
@@ -326,6 +320,16 @@ class RigidScene:
                     contact=contact, default_integrator=integrator)
         _int.check_contact(scene, integrator)
         return scene
+
+
+def energy_totals(kinetic: Dict[str, jnp.ndarray], potentials: Dict[str, jnp.ndarray], dtype) -> Dict[str, jnp.ndarray]:
+    """An energy report from kinetic parts (``kinetic`` is their total) and named
+    potentials: both, plus ``potential`` (their sum) and ``total`` [J]."""
+    out = dict(kinetic)
+    out.update(potentials)
+    out["potential"] = sum(potentials.values(), jnp.zeros((), dtype))
+    out["total"] = out["kinetic"] + out["potential"]
+    return out
 
 
 def check_state(scene: RigidScene, state, name: str = "state") -> None:
