@@ -116,9 +116,7 @@ def test_impulse_contact_vmapped_ensemble():
     out = run(heights)
     gaps = jax.jit(jax.vmap(scene.min_gap))(out)
     np.testing.assert_allclose(gaps, 0.0, atol=1e-5)                  # resting on the ground
-    v = np.asarray(jax.vmap(scene.velocity)(out))
-    w = np.asarray(jax.vmap(scene.omega)(out))
-    assert np.abs(v).max() < 1e-5 and np.abs(w).max() < 1e-5                  # at rest (m/s, rad/s)
+    assert np.abs(np.asarray(out.P)).max() < 1e-5 and np.abs(np.asarray(out.L)).max() < 1e-5
 
 
 def test_float32_scene_stays_float32_and_rests():

@@ -182,7 +182,9 @@ class ImpulseContact:
     correction: () fraction of a penetration removed per step by the split impulse
       (position only: no momentum, no energy).
     recovery_speed: () m/s, the largest pseudo-velocity of that correction.
-    iterations: Gauss-Seidel sweeps over a body's contact points (static).
+    iterations: Gauss-Seidel sweeps over a body's contact points (static). 20 by default:
+      with 10, a tetrahedron resting on a face kept creeping at ~3e-5 rad/s (unconverged
+      friction); with 20 it rests to ~3e-8 rad/s.
     """
 
     colliders: tuple = ()
@@ -191,11 +193,11 @@ class ImpulseContact:
     bounce_speed: jnp.ndarray = 0.2
     correction: jnp.ndarray = 0.2
     recovery_speed: jnp.ndarray = 1.0
-    iterations: int = struct.static_field(default=10)
+    iterations: int = struct.static_field(default=20)
 
     @classmethod
     def create(cls, colliders, *, restitution=0.0, friction=0.5, bounce_speed=0.2, correction=0.2,
-               recovery_speed=1.0, iterations: int = 10) -> "ImpulseContact":
+               recovery_speed=1.0, iterations: int = 20) -> "ImpulseContact":
         colliders = check_colliders("ImpulseContact.colliders", colliders)
         if not colliders:
             raise ValueError("ImpulseContact.colliders: no colliders given")
