@@ -100,7 +100,7 @@ def _eff_mass(minv, Iinv, r, d):
     return minv + jnp.einsum("ni,ij,nj->n", rd, Iinv, rd)
 
 
-def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, iters):
+def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
     """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
@@ -113,7 +113,7 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, i
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
-    push_target = jnp.where(gap < 0, jnp.minimum(-beta * gap / dt, vmax), 0.0)
+    push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     N = gap.shape[0]
 
     def point(v, w, ln_k, lt_k, k):
@@ -137,7 +137,7 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, i
     def push(dv, dw, lp_k, k):
         rk, nk = r[k], n[k]
         vc = dv + jnp.cross(dw, rk)
-        lnew = jnp.where((mask[k] > 0) & (gap[k] < 0), jnp.maximum(lp_k + kn[k] * (push_target[k] - vc @ nk), 0.0),
+        lnew = jnp.where((mask[k] > 0) & (gap[k] < -slop), jnp.maximum(lp_k + kn[k] * (push_target[k] - vc @ nk), 0.0),
                          0.0)
         d = lnew - lp_k
         return dv + minv * d * nk, dw + Iinv @ jnp.cross(rk, nk) * d, lnew
@@ -182,6 +182,8 @@ class ImpulseContact:
     correction: () fraction of a penetration removed per step by the split impulse
       (position only: no momentum, no energy).
     recovery_speed: () m/s, the largest pseudo-velocity of that correction.
+    slop: () m, penetration left uncorrected (round-off-size sinking from rotation within a
+      step; correcting it would lift the body, i.e. add potential energy, every step).
     iterations: Gauss-Seidel sweeps over a body's contact points (static). 20 by default:
       with 10, a tetrahedron resting on a face kept creeping at ~3e-5 rad/s (unconverged
       friction); with 20 it rests to ~3e-8 rad/s.
@@ -193,11 +195,12 @@ class ImpulseContact:
     bounce_speed: jnp.ndarray = 0.2
     correction: jnp.ndarray = 0.2
     recovery_speed: jnp.ndarray = 1.0
+    slop: jnp.ndarray = 1e-6
     iterations: int = struct.static_field(default=20)
 
     @classmethod
     def create(cls, colliders, *, restitution=0.0, friction=0.5, bounce_speed=0.2, correction=0.2,
-               recovery_speed=1.0, iterations: int = 20) -> "ImpulseContact":
+               recovery_speed=1.0, slop=1e-6, iterations: int = 20) -> "ImpulseContact":
         colliders = check_colliders("ImpulseContact.colliders", colliders)
         if not colliders:
             raise ValueError("ImpulseContact.colliders: no colliders given")
@@ -206,7 +209,8 @@ class ImpulseContact:
         f = jnp.result_type(float)
         out = cls(colliders=colliders, restitution=jnp.asarray(restitution, f), friction=jnp.asarray(friction, f),
                   bounce_speed=jnp.asarray(bounce_speed, f), correction=jnp.asarray(correction, f),
-                  recovery_speed=jnp.asarray(recovery_speed, f), iterations=int(iterations))
+                  recovery_speed=jnp.asarray(recovery_speed, f), slop=jnp.asarray(slop, f),
+                  iterations=int(iterations))
         out.check()
         return out
 
@@ -214,7 +218,7 @@ class ImpulseContact:
         """Validate parameters (host side; called by the scene builder)."""
         _material("ImpulseContact", self.restitution, self.friction,
                   (("bounce_speed", self.bounce_speed), ("correction", self.correction),
-                   ("recovery_speed", self.recovery_speed)))
+                   ("recovery_speed", self.recovery_speed), ("slop", self.slop)))
         if not V.is_tracer(self.correction) and float(np.asarray(self.correction)) > 1:
             raise ValueError(f"ImpulseContact.correction: must be in [0, 1], got {float(np.asarray(self.correction))}")
 
@@ -227,7 +231,7 @@ class ImpulseContact:
         w = jnp.einsum("bij,bj->bi", kin.inv_inertia, L)
         dtype = P.dtype
         args = [jnp.asarray(a, dtype) for a in (self.restitution, self.friction, self.bounce_speed,
-                                                 self.correction, self.recovery_speed)]
+                                                 self.correction, self.recovery_speed, self.slop)]
         solve = lambda v_, w_, mi, Ii, r_, n_, g_, m_: _solve_one(
             v_, w_, mi, Ii, r_, n_, g_, m_, dt, *args, self.iterations)
         v, w, dv, dw = jax.vmap(solve)(v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask)
