@@ -24,7 +24,8 @@ def test_shape_distances_match_closed_forms():
                                       collide.capsule_shape(0.1, 0.5), collide.cylinder_shape(0.25, 0.6),
                                       collide.hull_shape(rb.box_mesh((0.4, 0.6, 0.8))[0])])
     tw = jnp.asarray(p)          # "towards the other body" = outwards: no tie-break, the exact SDF
-    d = lambda k: [np.asarray(a) for a in collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p), tw)]
+    dist = jax.jit(lambda k, x: collide.distance(shapes, jnp.full((400,), k, jnp.int32), x, tw))   # one compile
+    d = lambda k: [np.asarray(a) for a in dist(k, jnp.asarray(p))]
     h = np.array([0.2, 0.3, 0.4])
     q = np.abs(p) - h
     box = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
@@ -45,8 +46,7 @@ def test_shape_distances_match_closed_forms():
         np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
     eps = 1e-6
     for k in (0, 1, 2, 3):
-        fd = np.stack([(collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p + eps * e), tw)[0]
-                        - collide.distance(shapes, jnp.full((400,), k), jnp.asarray(p - eps * e), tw)[0])
+        fd = np.stack([(dist(k, jnp.asarray(p + eps * e))[0] - dist(k, jnp.asarray(p - eps * e))[0])
                        / (2 * eps) for e in np.eye(3)], 1)
         ok = np.linalg.norm(fd, axis=1) > 0.999        # away from the medial axis (kinks)
         assert ok.mean() > 0.9
@@ -92,12 +92,12 @@ def test_sweep_finds_all_pairs_and_reports_overflow():
 def spheres():
     bodies = [rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=3.0)]
     contact = rb.BodyContact.create(bodies, colliders=(), restitution=0.5, friction=0.3, bounce_speed=0.01)
-    return rb.make_scene(bodies, contact=contact, integrator="symplectic_euler")
+    return rb.RigidScene.create(bodies, contact=contact, integrator="symplectic_euler")
 
 
 def test_head_on_spheres_conserve_momentum_with_restitution(spheres):
     e = 0.5
-    s0 = spheres.init_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]], v=[[2.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]], v=[[2.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     f = jaxpba.simulate(spheres, s0, DT, 400).final
     v = np.asarray(f.P) / np.asarray(spheres.mass)[:, None]
     np.testing.assert_allclose(np.asarray(f.P).sum(0), np.asarray(s0.P).sum(0), atol=1e-12)
@@ -107,11 +107,31 @@ def test_head_on_spheres_conserve_momentum_with_restitution(spheres):
     assert float(f.x[1, 0] - f.x[0, 0]) > 0.2                             # apart, not through
 
 
+def test_body_contact_validation(spheres):
+    bodies = [rb.sphere(0.1, mass=1.0)] * 2
+    with pytest.raises(ValueError, match=r"BodyContact.colliders\[0\]: not a collider"):
+        rb.BodyContact.create(bodies, colliders=[object()])
+    with pytest.raises(ValueError, match="BodyContact.restitution"):
+        rb.BodyContact.create(bodies, restitution=1.5)
+    with pytest.raises(ValueError, match="BodyContact.friction"):
+        rb.BodyContact.create(bodies, friction=-0.1)
+    c = rb.BodyContact.create(bodies, colliders=(jaxpba.Plane.create(),))
+    with pytest.raises(ValueError, match="BodyContact.shapes: 2 shapes for 1 bodies"):
+        rb.RigidScene.create(bodies[:1], contact=c)
+    with pytest.raises(ValueError, match=r"'rk4' cannot run impulse contact \(BodyContact\)"):
+        rb.RigidScene.create(bodies, contact=c, integrator="rk4")
+    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert isinstance(s0.contact, bc.ContactCache)
+    spheres.preflight(s0, DT)                                       # the warm start belongs to the state
+    with pytest.raises(ValueError, match="state.contact: not the warm start"):
+        spheres.preflight(s0.replace(contact=None), DT)
+
+
 def test_overflow_warns_with_check():
     bodies = [rb.sphere(0.1, mass=1.0)] * 3
     contact = rb.BodyContact.create(bodies, colliders=(), pair_capacity=1, check=True)
-    scene = rb.make_scene(bodies, contact=contact, integrator="symplectic_euler")
-    s0 = scene.init_state(x=[[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    scene = rb.RigidScene.create(bodies, contact=contact, integrator="symplectic_euler")
+    s0 = scene.initial_state(x=[[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.3, 0.0, 0.0]])
     assert contact.report(scene, s0)["overflow"] == 1             # 2 overlapping pairs, 1 slot
     with pytest.warns(RuntimeWarning, match="did not fit the broad phase"):
         jax.block_until_ready(jax.jit(lambda s: scene.step(s, DT))(s0).x)
@@ -125,7 +145,7 @@ N_TOWER = 5
 def tower():
     bodies = [rb.box((CUBE,) * 3, density=500.0)] * N_TOWER
     contact = rb.BodyContact.create(bodies, restitution=0.0, friction=0.6, slop=1e-5)
-    scene = rb.make_scene(bodies, effects=[rb.Gravity()], contact=contact)
+    scene = rb.RigidScene.create(bodies, effects=[rb.Gravity.create()], contact=contact)
     rest = np.array([[0.0, 0.5 * CUBE + CUBE * k, 0.0] for k in range(N_TOWER)])
     save = lambda s: (s.x, jnp.sum(scene.kinetic_energy(s)), scene.energy(s))
     run = jax.jit(lambda s: jaxpba.simulate(scene, s, DT, 1500, save_every=10, save=save))
@@ -134,7 +154,7 @@ def tower():
 
 def test_tower_of_cubes_stands(tower):
     scene, rest, run = tower
-    s0 = scene.init_state(x=rest)
+    s0 = scene.initial_state(x=rest)
     traj = run(s0)
     x, ke, E = (np.asarray(a) for a in traj.frames)
     drift = np.linalg.norm(x - rest[None], axis=-1)
@@ -154,9 +174,9 @@ def test_penetration_resolved_without_energy_gain(tower, where):
         x0[:, 1] -= 0.1
     else:
         x0[1:, 1] -= 0.05
-    traj = run(scene.init_state(x=x0))
+    traj = run(scene.initial_state(x=x0))
     x, ke, E = (np.asarray(a) for a in traj.frames)
-    E_rest = float(scene.energy(scene.init_state(x=rest)))
+    E_rest = float(scene.energy(scene.initial_state(x=rest)))
     assert (x[:, :, 1] - rest[None, :, 1]).max() < 1e-3          # never rises more than 1 mm above rest
     np.testing.assert_allclose(x[-1], rest, atol=1e-3)             # ends at rest on the surface
     assert ke.max() < 1e-3                                       # pushed out, not launched
@@ -170,25 +190,25 @@ def test_smooth_box_box_gradient_matches_central_differences():
     bodies = [rb.box((0.6, 0.2, 0.6), density=2000.0), rb.box((0.2, 0.2, 0.2), density=500.0)]
     pen = rb.SmoothBodyContact.create(bodies, colliders=(), stiffness=2e4, damping=2.0, friction=0.4,
                                       smoothing=1e-3)
-    scene = rb.make_scene(bodies, effects=[pen], integrator="symplectic_euler")
+    scene = rb.RigidScene.create(bodies, effects=[pen], integrator="symplectic_euler")
     steps = 120
 
     def loss(p):
         y0, vy = p[0], p[1]
-        s = scene.init_state(x=jnp.stack([jnp.zeros(3), jnp.stack([0.1, y0, 0.05])]),
+        s = scene.initial_state(x=jnp.stack([jnp.zeros(3), jnp.stack([0.1, y0, 0.05])]),
                              v=jnp.stack([jnp.zeros(3), jnp.stack([0.3, vy, 0.0])]))
         f = jaxpba.simulate(scene, s, DT, steps).final
         return f.x[1, 1] + 0.3 * f.x[0, 1] + 0.05 * f.L[1, 2] + 0.05 * f.L[1, 0]
 
     p0 = jnp.asarray([0.21, -0.5])             # touches after ~20 ms, impact spread over the run
-    g = np.asarray(jax.jit(jax.grad(loss))(p0))
-    lf = jax.jit(loss)
+    vg = jax.jit(jax.value_and_grad(loss))     # one compile for the gradient and the differences
+    g = np.asarray(vg(p0)[1])
     h = 1e-6
-    fd = np.array([(lf(p0 + h * e) - lf(p0 - h * e)) / (2 * h) for e in np.eye(2)])
+    fd = np.array([(vg(p0 + h * e)[0] - vg(p0 - h * e)[0]) / (2 * h) for e in np.eye(2)])
     assert np.all(np.isfinite(g)) and np.abs(g).min() > 1e-3
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
     # C1 at first touch: the gradient varies continuously with the impact time
-    g2 = np.asarray(jax.jit(jax.grad(loss))(p0 + jnp.asarray([1e-5, 0.0])))
+    g2 = np.asarray(vg(p0 + jnp.asarray([1e-5, 0.0]))[1])
     np.testing.assert_allclose(g2, g, rtol=1e-2, atol=1e-6)
 
 
@@ -200,7 +220,7 @@ def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
     n, h = 6, 0.05
     cloth = jaxpba.cloth(n, spacing=h, ks=20.0, kd=0.05, mass=0.01, pin="none", dtype=np.float64)
     box = rb.box((CUBE,) * 3, mass=1.0)
-    rigid = rb.make_scene([box], effects=[rb.Gravity()], integrator="symplectic_euler")
+    rigid = rb.RigidScene.create([box], effects=[rb.Gravity.create()], integrator="symplectic_euler")
     touch = rb.ParticleBodyContact.create([box], radius=0.005, stiffness=500.0, damping=2.0, friction=0.3)
     scene = rb.MixedScene.create(cloth, rigid, [touch])
     x = np.asarray(cloth.initial_state().x, np.float64) + np.array([-0.5 * h * (n - 1), 0.13, -0.5 * h * (n - 1)])

@@ -43,10 +43,10 @@ def _scene(bodies, **kw):
     from .. import rigid as rb
     from ..geometry import Plane
     f32 = jnp.float32
-    ground = Plane(normal=jnp.asarray([0.0, 1.0, 0.0], f32), offset=jnp.asarray(0.0, f32))
+    ground = jax.tree_util.tree_map(lambda a: jnp.asarray(a, f32), Plane.create((0.0, 1.0, 0.0), 0.0))
     contact = rb.BodyContact.create(bodies, colliders=(ground,), dtype=f32, **kw)
-    return rb.make_scene(bodies, effects=[rb.Gravity(g=jnp.asarray([0.0, -G, 0.0], f32))], contact=contact,
-                         dtype=f32)
+    return rb.RigidScene.create(bodies, effects=[rb.Gravity.create((0.0, -G, 0.0), dtype=f32)], contact=contact,
+                                integrator="implicit_midpoint", dtype=f32)
 
 
 def _rollout(scene, state, steps, every):

@@ -41,6 +41,7 @@ from .. import struct
 from .. import validate as V
 from . import collide
 from .broadphase import Pairs, first_true as _first, sweep_pairs
+from .contact import check_colliders
 from .state import Kinematics
 
 __all__ = ["BodyContact", "SmoothBodyContact", "Contacts", "ContactCache", "Push", "find_contacts"]
@@ -96,6 +97,7 @@ def _default_ground():
 
 def _check_common(self, name):
     for fld in ("friction", "margin"):
+        V.check_finite(f"{name}.{fld}", getattr(self, fld))
         V.check_nonnegative(f"{name}.{fld}", getattr(self, fld))
     for fld in ("pair_capacity", "contact_capacity", "window"):
         if int(getattr(self, fld)) < 1:
@@ -328,11 +330,7 @@ class BodyContact:
         dtype = dtype or jnp.result_type(float)
         shapes = _shapes_from(bodies, dtype)
         B = len(shapes.kinds)
-        colliders = _default_ground() if colliders is None else tuple(colliders)
-        for k, c in enumerate(colliders):
-            if not callable(getattr(c, "distance", None)):
-                raise ValueError(f"colliders[{k}]: not a collider ({type(c).__name__}); needs distance(p)")
-        K = max(1, max((len(getattr(b, "points", [0])) for b in (bodies if not isinstance(bodies, collide.ShapeSet) else [])), default=8))
+        colliders = _default_ground() if colliders is None else check_colliders("BodyContact.colliders", colliders)
         f = lambda x: jnp.asarray(x, dtype)
         out = cls(shapes=shapes, colliders=colliders, restitution=f(restitution), friction=f(friction),
                   bounce_speed=f(bounce_speed), correction=f(correction), recovery_speed=f(recovery_speed),
@@ -346,6 +344,7 @@ class BodyContact:
         """Validate parameters (host side)."""
         _check_common(self, "BodyContact")
         for fld in ("restitution", "bounce_speed", "correction", "recovery_speed", "slop"):
+            V.check_finite(f"BodyContact.{fld}", getattr(self, fld))
             V.check_nonnegative(f"BodyContact.{fld}", getattr(self, fld))
         if not V.is_tracer(self.restitution) and float(np.asarray(self.restitution)) > 1:
             raise ValueError(f"BodyContact.restitution: must be in [0, 1], got {float(np.asarray(self.restitution))}")
@@ -456,8 +455,8 @@ class SmoothBodyContact:
         dtype = dtype or jnp.result_type(float)
         shapes = _shapes_from(bodies, dtype)
         B = len(shapes.kinds)
-        colliders = _default_ground() if colliders is None else tuple(colliders)
-        K = max(1, max((len(b.points) for b in (bodies if not isinstance(bodies, collide.ShapeSet) else [])), default=8))
+        colliders = (_default_ground() if colliders is None
+                     else check_colliders("SmoothBodyContact.colliders", colliders))
         f = lambda x: jnp.asarray(x, dtype)
         out = cls(shapes=shapes, colliders=colliders, stiffness=f(stiffness), damping=f(damping),
                   friction=f(friction), smoothing=f(smoothing), slip=f(slip), margin=f(margin),
