@@ -16,12 +16,13 @@ on XLA CPU is ~30x faster than batched ``jnp.linalg.svd``/``eigh`` of small matr
 """
 from __future__ import annotations
 
+import functools
 import itertools
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["jacobi_eigh", "fast_svd_rv", "projected_hessian"]
+__all__ = ["jacobi_eigh", "fast_svd_rv", "projected_hessian", "exact_hessian"]
 
 
 def jacobi_eigh(A, sweeps: int = 5):
@@ -96,9 +97,9 @@ def fast_svd_rv(F, sweeps: int = 5):
     return U, s, V
 
 
-def projected_hessian(psi, F, mu, lam, project: bool = True):
-    """(E, d^2, d^2) Hessians d^2 psi/dF^2 of an isotropic ``psi(F, mu, lam)`` (F row-major
-    flattened), eigenvalues clamped at 0 when ``project``. mu, lam: (E,)."""
+def _eigensystem(psi, F, mu, lam):
+    """Analytic eigenvectors (E, d^2, d^2) (columns) and eigenvalues (E, d^2) of
+    d^2 psi / dF^2 at a batch (E, d, d) of F (unclamped)."""
     E, d, _ = F.shape
     U, s, V = fast_svd_rv(F)
 
@@ -107,14 +108,13 @@ def projected_hessian(psi, F, mu, lam, project: bool = True):
 
     g = jax.vmap(jax.grad(Psi))(s, mu, lam)                 # (E, d)
     A = jax.vmap(jax.hessian(Psi))(s, mu, lam)              # (E, d, d)
-    clamp = (lambda z: jnp.maximum(z, 0.0)) if project else (lambda z: z)
     wA, QA = jacobi_eigh(A, sweeps=5 if d == 3 else 1)
     # scaling modes: D_k = U diag(QA[:, :, k]) V^T
     modes, vals = [], []
     for k in range(d):
         Dk = jnp.einsum("eia,ea,eja->eij", U, QA[:, :, k], V)
         modes.append(Dk.reshape(E, d * d))
-        vals.append(clamp(wA[:, k]))
+        vals.append(wA[:, k])
     tol = 1e3 * jnp.finfo(F.dtype).eps
     r2 = 1.0 / jnp.sqrt(2.0)
     for i, j in itertools.combinations(range(d), 2):
@@ -131,9 +131,63 @@ def projected_hessian(psi, F, mu, lam, project: bool = True):
         Bij = ui[:, :, None] * vj[:, None, :]
         Bji = uj[:, :, None] * vi[:, None, :]
         modes.append(((Bij + Bji) * r2).reshape(E, d * d))
-        vals.append(clamp(flip))
+        vals.append(flip)
         modes.append(((Bij - Bji) * r2).reshape(E, d * d))
-        vals.append(clamp(twist))
-    Qm = jnp.stack(modes, -1)                               # (E, d^2, d^2)
-    lam_ = jnp.stack(vals, -1)                              # (E, d^2)
-    return (Qm * lam_[:, None, :]) @ jnp.swapaxes(Qm, 1, 2)
+        vals.append(twist)
+    return jnp.stack(modes, -1), jnp.stack(vals, -1)
+
+
+def exact_hessian(psi, F, mu, lam):
+    """(E, d^2, d^2) exact d^2 psi / dF^2 (F row-major flattened) by vmapped autodiff."""
+    E, d, _ = F.shape
+
+    def one(Ff, m, l):
+        return psi(Ff.reshape(d, d), m, l)
+
+    return jax.vmap(jax.hessian(one))(F.reshape(E, d * d), mu, lam)
+
+
+def _loewner(w):
+    """(E, n, n) divided differences of max(., 0) at the eigenvalues w (E, n)
+    (Daleckii-Krein): (f(wi) - f(wj)) / (wi - wj), or f' where wi ~ wj."""
+    f = jnp.maximum(w, 0.0)
+    step = (w > 0).astype(w.dtype)
+    wi, wj = w[:, :, None], w[:, None, :]
+    dw = wi - wj
+    scale = jnp.maximum(jnp.maximum(jnp.abs(wi), jnp.abs(wj)), jnp.finfo(w.dtype).tiny)
+    near = jnp.abs(dw) <= 1e3 * jnp.finfo(w.dtype).eps * scale
+    return jnp.where(near, 0.5 * (step[:, :, None] + step[:, None, :]),
+                     (f[:, :, None] - f[:, None, :]) / jnp.where(near, 1.0, dw))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _projected(psi, F, mu, lam):
+    Qm, w = _eigensystem(psi, F, mu, lam)
+    return (Qm * jnp.maximum(w, 0.0)[:, None, :]) @ jnp.swapaxes(Qm, 1, 2)
+
+
+@_projected.defjvp
+def _projected_jvp(psi, primals, tangents):
+    """Tangent of the PSD projection by the Daleckii-Krein formula: with the exact Hessian
+    ``H = Q diag(w) Q^T`` and its tangent dH (autodiff of the exact Hessian, never of the
+    eigenvectors), ``dH+ = Q (L o Q^T dH Q) Q^T``; finite and exact at repeated
+    eigenvalues (rest shape, uniform stretch), where eigenvectors are not unique."""
+    F, mu, lam = primals
+    Qm, w = _eigensystem(psi, *jax.lax.stop_gradient((F, mu, lam)))
+    Qt = jnp.swapaxes(Qm, 1, 2)
+    Hp = (Qm * jnp.maximum(w, 0.0)[:, None, :]) @ Qt
+    _, dH = jax.jvp(lambda a, b, c: exact_hessian(psi, a, b, c), primals, tangents)
+    dHp = Qm @ (_loewner(w) * (Qt @ dH @ Qm)) @ Qt
+    return Hp, dHp
+
+
+def projected_hessian(psi, F, mu, lam, project: bool = True):
+    """(E, d^2, d^2) Hessians d^2 psi/dF^2 of an isotropic ``psi(F, mu, lam)`` (F row-major
+    flattened), eigenvalues clamped at 0 when ``project``. mu, lam: (E,).
+
+    Derivatives (in F, mu, lam) of the projected Hessian never go through the eigenvectors
+    (see :func:`_projected_jvp`), so they stay finite at repeated eigenvalues."""
+    if not project:
+        Qm, w = _eigensystem(psi, F, mu, lam)
+        return (Qm * w[:, None, :]) @ jnp.swapaxes(Qm, 1, 2)
+    return _projected(psi, F, mu, lam)
