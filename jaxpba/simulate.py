@@ -21,7 +21,8 @@ import numpy as np
 
 from . import struct
 
-__all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "check_dt", "check_count"]
+__all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "UnconvergedError", "SolverStats", "check_dt",
+           "check_count"]
 
 
 class NonFiniteError(FloatingPointError, ValueError):
@@ -43,7 +44,7 @@ class Trajectory:
       final: the state after the last step (not stacked).
       first_nonfinite: int scalar, the first step (1-based) whose state held a NaN/Inf,
         or -1 if none (only tracked with ``check=True``; else -1).
-      stats: solver statistics of the steps (implicit integrators), or None.
+      stats: :class:`SolverStats` of the steps' solves (implicit integrators), or None.
     """
 
     times: jnp.ndarray
@@ -208,25 +209,142 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
                          save=save, checkpoint=checkpoint, check=check, unroll=unroll)
     if check and _is_concrete(traj.first_nonfinite):
         traj.raise_if_nonfinite()
+    st = traj.stats
+    if isinstance(st, SolverStats) and _is_concrete(st.num_unconverged):
+        n_bad = int(np.asarray(st.num_unconverged))
+        if n_bad > 0:
+            first, res = int(np.asarray(st.first_unconverged)), float(np.asarray(st.max_residual))
+            if check:
+                raise UnconvergedError(first, n_bad, res)
+            import warnings
+            warnings.warn(f"simulate: {n_bad} of {steps} implicit steps did not converge (first at step {first}, "
+                          f"largest relative residual {res:.3g}); see traj.stats, or pass check=True to raise",
+                          RuntimeWarning, stacklevel=2)
     return traj
+
+
+@struct.dataclass
+class SolverStats:
+    """Per-step statistics of an implicit integrator's solves, aggregated per frame.
+
+    Attributes:
+      newton: (F-1,) Newton iterations in each saved frame's steps (int32).
+      cg: (F-1,) CG iterations in each frame's steps (int32).
+      residual: (F-1,) largest final relative residual of any step up to the end of each frame.
+      unconverged: (F-1,) number of steps in the frame that did not converge.
+      total_newton, total_cg: () over all steps (also those after the last frame).
+      max_residual: () largest final relative residual of any step.
+      num_unconverged: () number of steps that did not converge.
+      first_unconverged: () first step (1-based) that did not converge, -1 if none.
+    """
+
+    newton: jnp.ndarray
+    cg: jnp.ndarray
+    residual: jnp.ndarray
+    unconverged: jnp.ndarray
+    total_newton: jnp.ndarray
+    total_cg: jnp.ndarray
+    max_residual: jnp.ndarray
+    num_unconverged: jnp.ndarray
+    first_unconverged: jnp.ndarray
+
+
+class UnconvergedError(RuntimeError):
+    """An implicit step's solver did not converge; ``.step`` is the first such step (1-based)."""
+
+    def __init__(self, step: int, count: int, residual: float):
+        self.step, self.count = int(step), int(count)
+        super().__init__(f"implicit solver did not converge first at step {self.step} ({self.count} unconverged "
+                         f"steps, largest relative residual {residual:.3g}); raise newton_iters/cg_maxiter or "
+                         f"lower dt")
+
+
+from .integrators.base import Integrator as _IntegratorBase  # noqa: E402
+
+
+class _RecordingIntegrator(_IntegratorBase):
+    """Wraps an integrator that reports stats (``advance_with_info``): its ``advance``
+    keeps the step's info (a traced value of the same step trace) for the scan carry."""
+
+    def __init__(self, integ):
+        object.__setattr__(self, "integ", integ)
+        object.__setattr__(self, "info", None)
+        object.__setattr__(self, "name", integ.name)
+        object.__setattr__(self, "order", integ.order)
+
+    def advance(self, system, x, v, t, dt):
+        x1, v1, info = self.integ.advance_with_info(system, x, v, t, dt)
+        object.__setattr__(self, "info", info)
+        return x1, v1
+
+    def __hash__(self):
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+
+def _stats_integrator(integrator):
+    """A recording wrapper if ``integrator`` reports solver stats, else None."""
+    from . import integrators as _integrators
+    try:
+        integ = _integrators.get(integrator)
+    except ValueError:
+        return None
+    if not getattr(integ, "reports_stats", False):
+        return None
+    return _RecordingIntegrator(integ)
 
 
 def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll):
     dt = jnp.asarray(dt, dtype=jnp.result_type(state.t))
+    probe = _stats_integrator(integrator)
+    with_stats = probe is not None
+    i32 = jnp.int32
+    rdt = jnp.result_type(state.t)
+    zeros = (jnp.asarray(0, i32), jnp.asarray(0, i32), jnp.asarray(0.0, rdt), jnp.asarray(0, i32),
+             jnp.asarray(-1, i32))
 
     def one(carry):
-        s, bad, k = carry
-        s = scene.step(s, dt, integrator)
+        s, bad, k, st = carry
+        if with_stats:
+            rec = _stats_integrator(integrator)
+            s = scene.step(s, dt, rec)
+            info = rec.info
+        else:
+            s = scene.step(s, dt, integrator)
         k = k + 1
         if check:
             bad = jnp.where((bad < 0) & ~_all_finite(s), k, bad)
-        return s, bad, k
+        if with_stats and info is not None:
+            nw, ncg, res, nun, first = st
+            conv = info.converged
+            st = (nw + info.iterations.astype(i32), ncg + info.cg_iterations.astype(i32),
+                  jnp.maximum(res, jnp.where(jnp.isfinite(info.residual), info.residual, jnp.inf).astype(rdt)),
+                  nun + (~conv).astype(i32), jnp.where((first < 0) & ~conv, k, first))
+        return s, bad, k, st
 
     emit_save = save if save is not None else (lambda s: s)
-    carry = (state, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32))
-    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, emit_save(c[0])),
+    carry = (state, jnp.asarray(-1, i32), jnp.asarray(0, i32), zeros)
+    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, emit_save(c[0]), c[3]),
                              checkpoint=checkpoint, unroll=unroll)
-    return Trajectory.from_scan(state, out, carry[0], carry[1], save)
+    stats = None
+    frames_out = None
+    if out is not None:
+        frames_out = (out[0], out[1])
+    if with_stats:
+        tot = carry[3]
+        if out is not None:
+            run = out[2]
+            cum = [jnp.concatenate([jnp.zeros((1,), a.dtype), a]) for a in (run[0], run[1], run[3])]
+            per = [jnp.diff(c) for c in cum]
+            per_res = run[2]
+        else:
+            per = [jnp.zeros((0,), i32)] * 3
+            per_res = jnp.zeros((0,), rdt)
+        stats = SolverStats(newton=per[0], cg=per[1], residual=per_res, unconverged=per[2], total_newton=tot[0],
+                            total_cg=tot[1], max_residual=tot[2], num_unconverged=tot[3], first_unconverged=tot[4])
+    return Trajectory.from_scan(state, frames_out, carry[0], carry[1], save, stats=stats)
 
 
 _simulate_jit = jax.jit(_simulate_impl, static_argnames=("steps", "integrator", "save_every", "save",

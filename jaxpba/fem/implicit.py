@@ -1,9 +1,9 @@
-"""Backward Euler for FEM scenes: :class:`jaxpba.ImplicitEuler` with FEM defaults.
+"""Backward Euler for FEM scenes: :class:`jaxpba.ImplicitEuler` under its FEM name.
 
-The core implicit Euler already linearises each effect once per Newton iteration
-(:meth:`Elastic.linearize`: per-element projected Hessians), so CG reuses the stiffness
-instead of rebuilding it in every matrix-vector product. This class only changes the
-defaults (looser CG, more line-search halvings) that suit elastic meshes.
+The core implicit Euler already minimises the incremental potential by projected
+Newton with the per-element projected Hessians (:meth:`Elastic.linearize`, built once
+per Newton iteration), 3x3 block-Jacobi CG and the elements' feasibility filter, so this
+class only keeps the FEM name (same settings and defaults).
 """
 from __future__ import annotations
 
@@ -16,14 +16,6 @@ __all__ = ["FEMImplicitEuler", "implicit_euler_step"]
 
 @dataclasses.dataclass(frozen=True)
 class FEMImplicitEuler(ImplicitEuler):
-    """Backward Euler for scenes with FEM effects (pass as ``integrator=`` to simulate).
-
-    Same attributes as :class:`jaxpba.ImplicitEuler`; only the CG and line-search
-    defaults differ.
-    """
-
-    cg_tol: float = 1e-6
-    cg_maxiter: int = 300
-    line_search: int = 6
+    """Backward Euler for scenes with FEM effects (same attributes as :class:`jaxpba.ImplicitEuler`)."""
 
     name = "fem_implicit_euler"

@@ -1,130 +1,229 @@
-"""Implicit (backward) Euler with Newton iterations and matrix-free conjugate gradients.
+"""Implicit (backward) Euler as minimisation of the incremental potential.
 
-Solves for the end-of-step velocity ``v1`` (and ``x1 = x0 + dt v1``)::
+Each step finds the end-of-step positions ``x1`` (``v1 = (x1 - x0) / dt``) that minimise
 
-    r(v1) = M (v1 - v0) - dt f(x0 + dt v1, v1, t + dt) = 0
+    E(x) = 1/(2 dt^2) |x - x_pred|_M^2 + Psi(x),     x_pred = x0 + dt v0,
 
-Newton's matrix is ``A = M - dt^2 df/dx - dt df/dv``, never formed. Each Newton
-iteration linearises every effect once (``system.linearize``: FEM's per-element
-projected Hessians are built once there; springs give their projected stiffness, so A
-is symmetric positive definite) and applies the linearisation's ``jvp`` in every CG
-product, with its ``diagonal`` as a Jacobi preconditioner. Preconditioned CG
-(Jacobi) solves each Newton system; a backtracking line search on ``|r|`` guards the
-step. Damping is implicit too. Pinned particles (``free == 0``) keep their velocity.
+with Psi the scene's potential (:meth:`jaxpba.Scene.potential_energy`); non-conservative
+forces (damping, drag) enter the gradient ``g(x) = M (x - x_pred) / dt^2 - f(x, v, t1)``
+[N] consistently (their linearisation uses ``df/dv / dt``), and the merit falls back on
+the residual where no energy decides (:mod:`jaxpba.newton`). This is the classic
+``M (v1 - v0) = dt f(x1, v1)`` divided by dt. Projected Newton (:func:`jaxpba.newton.minimize`):
 
-Loops have fixed maximal lengths (converged iterations are skipped with ``lax.cond``),
-so the step is differentiable in forward and reverse mode; CG goes through
-``lax.custom_linear_solve`` (implicit differentiation of the linear solve).
-Order 1; unconditionally stable for the spring and elastic energies used here.
+* Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
+  (PSD-projected per element / per spring), applied matrix-free in every CG product;
+* 3x3 block-Jacobi preconditioner (effects' ``block_diagonal(dt)`` where they give one,
+  else their ``diagonal(dt)``);
+* warm start from the predictor, inexact Newton (forcing term), bounded step
+  (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
+  ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
+  never raises the merit;
+* stopping rule ``|g| <= rtol * scale + atol`` with ``scale`` [N] the largest force of
+  any single effect at the predictor, or ``|g(x_pred)|`` if larger (float32 and float64
+  can both meet a relative tolerance of that physical size).
+
+Gradients: the step's solution is differentiated by the implicit function theorem
+(``lax.custom_root``): one adjoint CG solve with the exact Jacobian at the converged
+solution, never through the Newton iterations. Each step's :class:`~jaxpba.newton.NewtonInfo`
+comes back with :func:`jaxpba.simulate`'s trajectory (``traj.stats``). Pinned particles
+(``free == 0``) keep their velocity. Order 1; unconditionally stable.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 
-from ..linalg import solve_spd
+from .. import newton as _newton
 from .base import Integrator
 
-__all__ = ["ImplicitEuler", "implicit_euler_step"]
+__all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi"]
 
 
-def _dot(a, b):
-    return jnp.sum(a * b)
+def _inv3(B):
+    """Inverses of a batch (N, 3, 3) of SPD blocks (cofactors; no batched LAPACK)."""
+    a, b, c = B[:, 0, 0], B[:, 0, 1], B[:, 0, 2]
+    d, e, f = B[:, 1, 0], B[:, 1, 1], B[:, 1, 2]
+    g, h, i = B[:, 2, 0], B[:, 2, 1], B[:, 2, 2]
+    A_ = e * i - f * h
+    B_ = -(d * i - f * g)
+    C_ = d * h - e * g
+    det = a * A_ + b * B_ + c * C_
+    adj = jnp.stack([jnp.stack([A_, -(b * i - c * h), b * f - c * e], -1),
+                     jnp.stack([B_, a * i - c * g, -(a * f - c * d)], -1),
+                     jnp.stack([C_, -(a * h - b * g), a * e - b * d], -1)], -2)
+    ok = jnp.abs(det) > jnp.finfo(B.dtype).tiny
+    inv = adj / jnp.where(ok, det, 1.0)[:, None, None]
+    dg = jnp.diagonal(B, axis1=1, axis2=2)
+    jac = jax.vmap(jnp.diag)(1.0 / jnp.where(dg > 0, dg, 1.0))
+    return jnp.where(ok[:, None, None], inv, jac)
 
 
-def _linear_system(system, x0, v, v0, t1, dt, M, free):
-    """(A, P^-1): Newton matrix and Jacobi preconditioner at velocity guess v."""
-    x = x0 + dt * v
-    lin = system.linearize(x, v, t1)       # every effect linearised once per Newton iteration
-    jvp = lin.jvp
-    d = lin.diagonal(dt)
-    diag = M if d is None else M + d
+def block_jacobi(lin, dt, base):
+    """w -> P^-1 w with P the (N, 3, 3) vertex blocks of ``diag(base) - dt^2 df/dx - dt df/dv``.
 
-    def A(w):
-        wf = free * w
-        return free * (M * wf - dt * jvp(dt * wf, wf)) + (1.0 - free) * w
+    ``lin``: a linearisation (or a sum of them, ``.parts``); each part contributes its
+    ``block_diagonal(dt)`` (N, 3, 3) if it has one, else its ``diagonal(dt)`` (N, 3).
+    ``base``: (N, 3) the inertia diagonal. Returns (precond, blocks)."""
+    B = jax.vmap(jnp.diag)(base)
+    for p in getattr(lin, "parts", (lin,)):
+        bd = getattr(p, "block_diagonal", None)
+        blk = bd(dt) if bd is not None else None
+        if blk is None:
+            dg = p.diagonal(dt)
+            if dg is None:
+                continue
+            blk = jax.vmap(jnp.diag)(dg.astype(base.dtype))
+        B = B + blk.astype(base.dtype)
+    Binv = _inv3(B)
+    return (lambda w: jnp.einsum("nij,nj->ni", Binv, w)), B
 
-    diag = free * diag + (1.0 - free)
-    inv = 1.0 / jnp.where(diag > 0, diag, 1.0)
-    return A, (lambda w: inv * w)
+
+def _step_bound(system, ctx):
+    fns = [getattr(e, "feasible_step", None) for e in getattr(system, "effects", ())]
+    fns = [f for f in fns if f is not None]
+    if not fns:
+        return None
+
+    def bound(x, dx):
+        a = jnp.ones((), x.dtype)
+        for f in fns:
+            a = jnp.minimum(a, f(x, dx, ctx))
+        return a
+    return bound
 
 
-def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=10, rtol=1e-6, atol=0.0, cg_tol=1e-7,
-                        cg_maxiter=400, line_search=4):
-    """One backward Euler step of a particle system; returns ``(x1, v1, info)``.
+def _has_full_energy(system, x, v, t, ctx):
+    """True if every effect that applies a force has a potential (static, at trace time)."""
+    for e in getattr(system, "effects", ()):
+        if e.force(x, v, t, ctx) is not None and e.energy(x, ctx) is None:
+            return False
+    return True
 
-    ``info``: dict of int ``newton`` (iterations taken), ``cg`` (CG iterations in all),
-    and float ``residual`` (final |r| / |r0|).
+
+def _force_scale(system, x, v, t, ctx, free):
+    """Largest single-effect force norm [N] on the free particles at (x, v, t)."""
+    out = jnp.zeros((), x.dtype)
+    for e in getattr(system, "effects", ()):
+        f = e.force(x, v, t, ctx)
+        if f is not None:
+            out = jnp.maximum(out, jnp.sqrt(jnp.sum((free * f.astype(x.dtype)) ** 2)))
+    return out
+
+
+def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=20, rtol=1e-6, atol=0.0, cg_tol=1e-10,
+                        cg_maxiter=500, line_search=8, max_step=1.0, merit="auto"):
+    """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
+
+    ``merit``: ``"auto"`` (the incremental potential when every force has a potential,
+    else the residual), ``"energy"`` or ``"residual"``. Other arguments as in
+    :class:`ImplicitEuler`.
     """
     t1 = t + dt
-    M = system.mass[:, None].astype(x0.dtype)
-    free = system.free[:, None].astype(x0.dtype)
+    dtype = x0.dtype
+    h2 = dt * dt
+    M = system.mass[:, None].astype(dtype)
+    free = system.free[:, None].astype(dtype)
+    ctx = system.context() if hasattr(system, "context") else None
+    x_pred = x0 + dt * v0
+    Mh = M / h2
 
-    def residual(v):
-        return free * (M * (v - v0) - dt * system.force(x0 + dt * v, v, t1))
+    def gradient(x):
+        v = (x - x0) / dt
+        return free * (Mh * (x - x_pred) - system.force(x, v, t1)) + (1.0 - free) * Mh * (x - x_pred)
 
-    r0 = residual(v0)
-    n0 = jnp.sqrt(_dot(r0, r0))
-    thresh = rtol * n0 + atol
-    zero = jnp.asarray(0, jnp.int32)
+    use_energy = merit == "energy" or (merit == "auto" and _has_full_energy(system, x0, v0, t1, ctx))
 
-    def newton(carry, _):
-        def do(c):
-            v, r, rn, it, ncg = c
-            A, P = _linear_system(system, x0, v, v0, t1, dt, M, free)
-            dv, cginfo = solve_spd(A, -r, P, tol=cg_tol, maxiter=cg_maxiter)
-            k = cginfo.iterations
-            v_try = v + dv
-            r_try = residual(v_try)
-            rn_try = jnp.sqrt(_dot(r_try, r_try))
+    def energy(x):
+        return 0.5 * jnp.sum(free * Mh * (x - x_pred) ** 2) + system.potential_energy(x)
 
-            def backtrack(b, _):
-                alpha = b[0]
+    def linearize(x):
+        v = (x - x0) / dt
+        lin = system.linearize(x, v, t1)
 
-                def shrink(_):
-                    a = 0.5 * alpha
-                    vv = v + a * dv
-                    rr = residual(vv)
-                    return a, vv, rr, jnp.sqrt(_dot(rr, rr))
-                return jax.lax.cond(b[3] < rn, lambda _: b, shrink, None), None
+        def A(w):
+            wf = free * w
+            return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
-            if line_search > 0:
-                init = (jnp.asarray(1.0, v.dtype), v_try, r_try, rn_try)
-                (_, v_try, r_try, rn_try), _ = jax.lax.scan(backtrack, init, None, length=line_search)
-            return v_try, r_try, rn_try, it + 1, ncg + k
+        P, _ = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
+        return A, P
 
-        return jax.lax.cond(carry[2] <= thresh, lambda c: c, do, carry), None
+    scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free), jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
+    x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
+                            energy=energy if use_energy else None, scale=scale,
+                            step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
+                            cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step)
+    v1 = (x1 - x0) / dt
+    return x1, v1, info
 
-    (v1, _, rn, it, ncg), _ = jax.lax.scan(newton, (v0, r0, n0, zero, zero), None, length=newton_iters)
-    info = {"newton": it, "cg": ncg, "residual": rn / jnp.where(n0 > 0, n0, 1.0)}
-    return x0 + dt * v1, v1, info
+
+class _Scaled:
+    """A linearisation's diagonal / blocks divided by dt^2 and masked to the free particles."""
+
+    def __init__(self, lin, free, h2):
+        self.parts = [_ScaledPart(p, free, h2) for p in getattr(lin, "parts", (lin,))]
+
+
+class _ScaledPart:
+    def __init__(self, p, free, h2):
+        self.p, self.free, self.h2 = p, free, h2
+        bd = getattr(p, "block_diagonal", None)
+        self.block_diagonal = None if bd is None else self._blocks
+
+    def _blocks(self, dt):
+        b = self.p.block_diagonal(dt)
+        return None if b is None else b * (self.free[:, :, None] / self.h2)
+
+    def diagonal(self, dt):
+        d = self.p.diagonal(dt)
+        return None if d is None else d * self.free / self.h2
 
 
 @dataclasses.dataclass(frozen=True)
 class ImplicitEuler(Integrator):
-    """Backward Euler (see the module docstring).
+    """Backward Euler by projected Newton on the incremental potential (module docstring).
 
     Attributes:
-      newton_iters: maximal Newton iterations per step.
-      rtol, atol: stop when ``|r| <= rtol |r0| + atol`` (r0: residual of the guess v1 = v0).
-      cg_tol, cg_maxiter: relative tolerance and iteration cap of each CG solve.
-      line_search: number of backtracking halvings allowed (0: full Newton steps).
+      newton_iters: maximal Newton iterations per step (>= 1).
+      rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the largest
+        single-effect force at the predictor).
+      cg_tol: tightest relative CG tolerance (the forcing term is looser early on);
+      cg_maxiter: CG iteration cap per Newton iteration (>= 1).
+      line_search: backtracking halvings at most (>= 0).
+      max_step: largest displacement of any particle per Newton iteration [m].
+      merit: ``"auto"``, ``"energy"`` or ``"residual"`` (see :func:`implicit_euler_step`).
     """
 
-    newton_iters: int = 10
+    newton_iters: int = 20
     rtol: float = 1e-6
     atol: float = 0.0
-    cg_tol: float = 1e-7
-    cg_maxiter: int = 400
-    line_search: int = 4
+    cg_tol: float = 1e-10
+    cg_maxiter: int = 500
+    line_search: int = 8
+    max_step: float = 1.0
+    merit: str = "auto"
 
     name = "implicit_euler"
     order = 1
+    #: advance_with_info returns per-step solver statistics (collected by simulate)
+    reports_stats = True
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        _newton.check_settings(owner, max_iters=self.newton_iters, cg_maxiter=self.cg_maxiter,
+                               line_search=self.line_search, rtol=self.rtol, atol=self.atol, cg_tol=self.cg_tol)
+        if not (float(self.max_step) > 0):
+            raise ValueError(f"{owner}.max_step: must be > 0, got {self.max_step!r}")
+        if self.merit not in ("auto", "energy", "residual"):
+            raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
+
+    def advance_with_info(self, system, x0, v0, t, dt):
+        return implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
+                                   atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
+                                   line_search=self.line_search, max_step=self.max_step, merit=self.merit)
 
     def advance(self, system, x0, v0, t, dt):
-        x1, v1, _ = implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
-                                        atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
-                                        line_search=self.line_search)
+        x1, v1, _ = self.advance_with_info(system, x0, v0, t, dt)
         return x1, v1

@@ -1,0 +1,176 @@
+"""The library's one Newton driver: projected Newton minimisation with a line search.
+
+Implicit Euler (each step minimises the incremental potential) and FEM's quasi-static
+equilibrium (the same minimiser without inertia) both call :func:`minimize`. It finds a
+root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
+
+* each iteration linearises once (``linearize(x) -> (matvec, precond)``, an SPD matrix,
+  e.g. PSD-projected Hessians plus inertia) and solves ``A dx = -g`` with the one PCG
+  (:func:`jaxpba.linalg.pcg`) to a relative tolerance set by a forcing term (inexact
+  Newton: ``eta = min(eta_max, sqrt(|g| / scale))``, never tighter than the stopping
+  rule needs, never looser than ``cg_tol`` at the end);
+* the step is bounded (``max_step``: the largest per-row displacement [m]) and filtered
+  (``step_bound(x, dx) -> (0, 1]``, e.g. the largest step that keeps every element's
+  J > 0);
+* a backtracking line search on ``energy`` (Armijo) never accepts a step that raises
+  it; where the energy cannot decide (its change is below round-off, or there is no
+  energy because forces are not conservative) a step is accepted only if it lowers the
+  residual ``|g|`` and does not raise the energy beyond round-off; if no trial step passes,
+  the iteration stops (reported as not converged) instead of taking a bad step;
+* it stops when ``|g| <= rtol * scale + atol`` (``scale``: a force scale of the problem
+  in newtons, e.g. the applied load, so float32 and float64 can both meet it).
+
+The loop is a ``lax.while_loop`` of at most ``max_iters`` iterations: not reverse-mode
+differentiable by itself; callers differentiate the *solution* by the implicit function
+theorem (:func:`root` wraps :func:`minimize` in ``lax.custom_root``: one adjoint solve
+with the Jacobian at the converged point).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from .linalg import pcg, solve_spd
+
+__all__ = ["NewtonInfo", "minimize", "root", "check_settings"]
+
+
+class NewtonInfo(NamedTuple):
+    """What a Newton solve did: ``iterations`` (int32), ``cg_iterations`` (int32, all CG
+    iterations), ``residual`` (final |g| / scale) and ``converged`` (bool)."""
+
+    iterations: jnp.ndarray
+    cg_iterations: jnp.ndarray
+    residual: jnp.ndarray
+    converged: jnp.ndarray
+
+
+def check_settings(owner: str, *, max_iters=None, cg_maxiter=None, line_search=None, **tols) -> None:
+    """ValueError for settings that cannot work: counts < 1 (line_search < 0), NaN or
+    negative tolerances (each named ``owner.field``)."""
+    for name, val, lo in (("newton_iters", max_iters, 1), ("cg_maxiter", cg_maxiter, 1),
+                          ("line_search", line_search, 0)):
+        if val is None:
+            continue
+        if isinstance(val, bool) or not isinstance(val, int) or val < lo:
+            raise ValueError(f"{owner}.{name}: must be an integer >= {lo}, got {val!r}")
+    for name, val in tols.items():
+        if val is None:
+            continue
+        try:
+            f = float(val)
+        except (TypeError, ValueError):
+            raise ValueError(f"{owner}.{name}: must be a number, got {val!r}") from None
+        if math.isnan(f) or f < 0:
+            raise ValueError(f"{owner}.{name}: must be >= 0 (and not NaN), got {val!r}")
+
+
+def _norm(a):
+    return jnp.sqrt(jnp.sum(a * a))
+
+
+def _row_max(a):
+    """Largest row norm of an (N, k) array (largest per-particle displacement)."""
+    if a.ndim < 2:
+        return jnp.max(jnp.abs(a))
+    return jnp.sqrt(jnp.max(jnp.sum(a * a, axis=-1)))
+
+
+def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Callable] = None,
+             scale=None, step_bound: Optional[Callable] = None, max_iters: int = 20, rtol=1e-6, atol=0.0,
+             cg_tol=1e-10, cg_maxiter: int = 500, eta_max=0.5, line_search: int = 8, max_step=math.inf,
+             armijo=1e-4):
+    """Projected Newton from ``x0``; returns ``(x, NewtonInfo)`` (see the module docstring).
+
+    Args:
+      gradient: x -> g, same shape as x [N] (zero on fixed dofs, or the identity there).
+      linearize: x -> (matvec, precond): the SPD Newton matrix dg/dx (projected) at x and
+        w -> P^-1 w (or None).
+      x0: initial guess (e.g. the inertial predictor) (N, k).
+      energy: x -> () merit whose gradient is ``gradient`` (None: residual merit only).
+      scale: () force scale [N] of the stopping rule (default |g(x0)|).
+      step_bound: (x, dx) -> () largest admissible step fraction in (0, 1] (default 1).
+      max_iters: Newton iterations at most (>= 1). rtol, atol: stopping rule.
+      cg_tol: the tightest CG tolerance used; eta_max: the loosest (forcing term).
+      line_search: backtracking halvings at most. max_step: per-row step bound [m].
+    """
+    dtype = x0.dtype
+    eps = jnp.finfo(dtype).eps
+    g0 = gradient(x0)
+    n0 = _norm(g0)
+    scale = n0 if scale is None else jnp.asarray(scale, dtype)
+    scale = jnp.where(scale > 0, scale, 1.0)
+    thresh = rtol * scale + atol
+    merit = (lambda x: energy(x).astype(dtype)) if energy is not None else (lambda x: jnp.zeros((), dtype))
+    e0 = merit(x0)
+    zero = jnp.asarray(0, jnp.int32)
+
+    def cond(c):
+        x, g, gn, e, it, ncg, stalled = c
+        return (it < max_iters) & (gn > thresh) & ~stalled & jnp.isfinite(gn)
+
+    def body(c):
+        x, g, gn, e, it, ncg, _ = c
+        A, P = linearize(x)
+        eta = jnp.minimum(eta_max, jnp.sqrt(gn / scale))
+        eta = jnp.maximum(eta, 0.3 * thresh / jnp.maximum(gn, jnp.finfo(dtype).tiny))
+        eta = jnp.clip(eta, cg_tol, eta_max)
+        dx, cginfo = pcg(A, -g, P, tol=eta, maxiter=cg_maxiter)
+        dx = jnp.where(jnp.isfinite(dx), dx, 0.0)
+        smax = _row_max(dx)
+        a0 = jnp.minimum(1.0, max_step / jnp.maximum(smax, jnp.finfo(dtype).tiny)).astype(dtype)
+        if step_bound is not None:
+            a0 = jnp.minimum(a0, step_bound(x, dx).astype(dtype))
+        slope = jnp.sum(g * dx)
+
+        def ls_cond(s):
+            a, k, ok, *_ = s
+            return (k <= line_search) & ~ok
+
+        def ls_body(s):
+            a, k, ok, xn, gnew, gnn, en = s
+            xt = x + a * dx
+            gt = gradient(xt)
+            gtn = _norm(gt)
+            et = merit(xt)
+            fin = jnp.isfinite(gtn) & jnp.isfinite(et)
+            armijo_ok = (energy is not None) & (slope < 0) & (et <= e + armijo * a * slope)
+            resid_ok = (gtn <= (1.0 - armijo * a) * gn) & (et - e <= 100.0 * eps * (jnp.abs(e) + jnp.abs(et)))
+            okt = fin & (armijo_ok | resid_ok)
+            return (jnp.where(okt, a, 0.5 * a), k + 1, okt, jnp.where(okt, xt, xn), jnp.where(okt, gt, gnew),
+                    jnp.where(okt, gtn, gnn), jnp.where(okt, et, en))
+
+        init = (a0, zero, jnp.asarray(False), x, g, gn, e)
+        _, _, ok, xn, gnew, gnn, en = lax.while_loop(ls_cond, ls_body, init)
+        return xn, gnew, gnn, en, it + 1, ncg + cginfo.iterations, ~ok
+
+    carry = (x0, g0, n0, e0, zero, zero, jnp.asarray(False))
+    x, g, gn, _, it, ncg, _ = lax.while_loop(cond, body, carry)
+    return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / scale, converged=gn <= thresh)
+
+
+def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Optional[Callable] = None,
+         adjoint_tol=None, adjoint_maxiter: int = 1000, **kw):
+    """:func:`minimize`, differentiable by the implicit function theorem.
+
+    ``gradient`` may close over traced parameters (material, masses, initial state);
+    derivatives of the solution with respect to them come from one linear solve with
+    the exact Jacobian ``dg/dx`` at the solution (CG through ``lax.custom_linear_solve``,
+    preconditioned by ``adjoint_precond``), never from the Newton iterations or the line
+    search. Returns ``(x, NewtonInfo)``.
+    """
+    dtype = x0.dtype
+    tol = adjoint_tol if adjoint_tol is not None else (1e-12 if dtype == jnp.float64 else 1e-6)
+
+    def solve(f, guess):
+        x, info = minimize(f, linearize, guess, **kw)
+        return x, info
+
+    def tangent_solve(g, y):
+        return solve_spd(g, y, adjoint_precond, tol=tol, maxiter=adjoint_maxiter)[0]
+
+    return lax.custom_root(gradient, x0, solve, tangent_solve, has_aux=True)
