@@ -7,7 +7,7 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
 * each iteration linearises once (``linearize(x) -> (matvec, precond)``, an SPD matrix,
   e.g. PSD-projected Hessians plus inertia) and solves ``A dx = -g`` with the one PCG
   (:func:`jaxpba.linalg.pcg`) to a relative tolerance set by a forcing term (inexact
-  Newton: ``eta = min(eta_max, sqrt(|g| / scale))``, never tighter than the stopping
+  Newton: ``eta = min(eta_max, |g| / scale)``, never tighter than the stopping
   rule needs, never looser than ``cg_tol`` at the end);
 * the step is bounded (``max_step``: the largest per-row displacement [m]) and filtered
   (``step_bound(x, dx) -> (0, 1]``, e.g. the largest step that keeps every element's
@@ -82,7 +82,7 @@ def _row_max(a):
 
 def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Callable] = None,
              scale=None, step_bound: Optional[Callable] = None, max_iters: int = 20, rtol=1e-6, atol=0.0,
-             cg_tol=1e-10, cg_maxiter: int = 500, eta_max=0.5, line_search: int = 8, max_step=math.inf,
+             cg_tol=1e-10, cg_maxiter: int = 500, eta_max=1e-2, line_search: int = 8, max_step=math.inf,
              armijo=1e-4):
     """Projected Newton from ``x0``; returns ``(x, NewtonInfo)`` (see the module docstring).
 
@@ -116,7 +116,7 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
     def body(c):
         x, g, gn, e, it, ncg, _ = c
         A, P = linearize(x)
-        eta = jnp.minimum(eta_max, jnp.sqrt(gn / scale))
+        eta = jnp.minimum(eta_max, gn / scale)
         eta = jnp.maximum(eta, 0.3 * thresh / jnp.maximum(gn, jnp.finfo(dtype).tiny))
         eta = jnp.clip(eta, cg_tol, eta_max)
         dx, cginfo = pcg(A, -g, P, tol=eta, maxiter=cg_maxiter)

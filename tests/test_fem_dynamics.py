@@ -88,11 +88,12 @@ def _cantilever_tip(n, E=1e4, nu=0.3, P=1e-3, L=1.0, h=0.1):
     mesh = fem.beam(n, L, h, dim=2, dtype=F64)
     el = fem.Elastic.create(mesh, model="linear", youngs=E, poisson=nu)
     X = np.asarray(mesh.rest)
-    free = (X[:, 0] > 1e-9).astype(float)
+    pinned = np.flatnonzero(X[:, 0] <= 1e-9)
     tip = np.flatnonzero(np.abs(X[:, 0] - L) < 1e-9)
     f = np.zeros_like(X)
     f[tip, 1] = -P / tip.size
-    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, free=free, f_ext=f, newton_iters=3))(mesh.rest, f)
+    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, pinned=pinned, f_ext=f))(mesh.rest, f)
+    assert bool(info["converged"]) and int(info["newton"]) <= 3, info     # linear: converged in <= 3 iterations
     return -float(np.mean(np.asarray(x)[tip, 1] - X[tip, 1])), float(info["residual"])
 
 
@@ -163,7 +164,7 @@ def test_gradients_wrt_material_match_fd():
         m = fem.lumped_mass(mesh, rho)
         if static:
             f = jnp.zeros_like(mesh.rest).at[:, 1].set(-9.8 * m)
-            x, _ = fem.equilibrium(el, mesh.rest, free=(X[:, 0] > 1e-9), f_ext=f, newton_iters=5, rtol=1e-12)
+            x, _ = fem.equilibrium(el, mesh.rest, pinned=pinned, f_ext=f, newton_iters=5, rtol=1e-12)
             return jnp.mean(x[tip, 1])
         sc = jp.Scene.create(mesh.embed(), mass=m, pinned=pinned, effects=[el, jp.Gravity.create(dtype=np.float64)],
                              dtype=np.float64)

@@ -55,17 +55,16 @@ def _runner(scene, steps, dt, rtol=1e-6):
     def run(scene, x, v):
         def body(c, _):
             x, v, t = c
-            x1, v1, info = fem.implicit_euler_step(scene, x, v, t, dt, rtol=rtol, cg_tol=1e-4, newton_iters=12,
-                                                   cg_maxiter=500)
+            x1, v1, info = fem.implicit_euler_step(scene, x, v, t, dt, rtol=rtol, newton_iters=30, cg_maxiter=500)
             for col in scene.colliders:
                 x1, v1 = project_contacts(col, x1, v1, scene.free)
-            return (x1, v1, t + dt), (info["newton"], info["cg"], info["residual"])
+            return (x1, v1, t + dt), (info.iterations, info.cg_iterations, info.residual)
         (x, v, _), (nw, ncg, res) = jax.lax.scan(body, (x, v, jnp.zeros((), x.dtype)), None, length=steps)
         return x, v, nw, ncg, res
     return jax.jit(run)
 
 
-def bench_step(sizes, steps):
+def bench_step(sizes, steps, baseline=True):
     import jaxpba as jp
     dt = 1.0 / 60.0
     out = []
@@ -91,12 +90,11 @@ def bench_step(sizes, steps):
     # baseline: the core's generic ImplicitEuler (force_jvp rebuilds the projected stiffness in
     # every CG product) against FEMImplicitEuler, same scene, through jaxpba.simulate
     import jaxpba.fem as fem
-    for n in sorted({sizes[0]} | ({12} if 12 in sizes else set())):
+    for n in ([sizes[0]] if baseline else []):
         mesh, scene = _box_scene(n, np.float64)
         s0 = scene.initial_state()
         k = 3 if n == sizes[0] else 1
-        for name, integ in (("fem_implicit_euler", fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)),
-                            ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
+        for name, integ in (("implicit_euler_simulate", jp.ImplicitEuler(rtol=1e-6)),):
             f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
             comp, best, _ = _compile_then_time(f, scene, s0)
             out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,

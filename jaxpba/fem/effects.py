@@ -34,6 +34,12 @@ def _pad(f, x):
     return jnp.concatenate([f.astype(x.dtype), jnp.zeros(f.shape[:-1] + (k,), x.dtype)], -1)
 
 
+def pad_blocks(B):
+    """Pad (N, d, d) vertex blocks to (N, 3, 3) with zeros."""
+    k = 3 - B.shape[-1]
+    return B if k == 0 else jnp.pad(B, ((0, 0), (0, k), (0, k)))
+
+
 @struct.dataclass
 class Linearization(_Linearization):
     """A force linearisation at positions x: ``df = -K (k_dx dx + k_dv dv) - m_dv M dv``
@@ -60,6 +66,15 @@ class Linearization(_Linearization):
         out = _pad((dt * dt * self.k_dx + dt * self.k_dv) * self.K.diagonal(), self.x)
         if self.mass is not None:
             out = out + dt * self.m_dv * self.mass[:, None].astype(self.x.dtype)
+        return out
+
+    # -- added for the implicit solver (3x3 block Jacobi) --
+    def block_diagonal(self, dt):
+        """(N, 3, 3) vertex blocks of ``-(dt^2 df/dx + dt df/dv)``."""
+        out = pad_blocks((dt * dt * self.k_dx + dt * self.k_dv) * self.K.block_diagonal()).astype(self.x.dtype)
+        if self.mass is not None:
+            m = (dt * self.m_dv * self.mass.astype(self.x.dtype))[:, None, None]
+            out = out + m * jnp.eye(3, dtype=self.x.dtype)
         return out
 
 
@@ -114,6 +129,31 @@ class Elastic(Effect):
         """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
         ``projected=False``, then the exact per-element Hessians)."""
         return Linearization(K=self.stiffness(x), x=x)
+
+    # -- added for the implicit solver (feasibility filter) --
+    def feasible_step(self, x, dx, ctx=None, *, keep=0.1, halvings=12):
+        """Largest step fraction a in (0, 1] (among 1, 1/2, 1/4, ...) such that no element
+        with J > 0 at x shrinks below ``keep`` times its J along ``x + a dx``; 1 for
+        models without log J (only ``neo_hookean`` needs it)."""
+        if self.material.model != "neo_hookean":
+            return jnp.ones((), x.dtype)
+        from .kinematics import deformation_gradient
+        d = self.mesh.dim
+        F = deformation_gradient(x[:, :d], self.mesh.elements, self.mesh.Dm_inv)
+        dF = deformation_gradient(dx[:, :d], self.mesh.elements, self.mesh.Dm_inv)   # linear in dx
+        if self.Fp_inv is not None:
+            F, dF = F @ self.Fp_inv, dF @ self.Fp_inv
+        J0 = jnp.linalg.det(F)
+        watch = J0 > 0
+
+        def ok(a):
+            Ja = jnp.linalg.det(F + a * dF)
+            return jnp.all(~watch | (Ja > keep * J0))
+
+        a = jnp.ones((), x.dtype)
+        for _ in range(halvings):
+            a = jnp.where(ok(a), a, 0.5 * a)
+        return a
 
     def validate(self, num_particles: int) -> None:
         if self.mesh.num_vertices != num_particles:

@@ -68,6 +68,13 @@ class Stiffness:
         de = jnp.einsum("eaj,ejli,eal->eai", self.g, Hd, self.g)
         return kinematics.scatter_add(de, self.elements, self.num_vertices)
 
+    def block_diagonal(self):
+        """(N, d, d) vertex blocks of K (for a block-Jacobi preconditioner)."""
+        d = self.dim
+        H4 = self.H.reshape(-1, d, d, d, d)
+        be = jnp.einsum("eaj,eijkl,eal->eaik", self.g, H4, self.g).reshape(self.g.shape[0], d + 1, d * d)
+        return kinematics.scatter_add(be, self.elements, self.num_vertices).reshape(-1, d, d)
+
     def element_matrices(self):
         """(E, (d+1) d, (d+1) d) element matrices K_e, vertex-major dof order (a, i)."""
         d = self.dim

@@ -113,7 +113,7 @@ def _force_scale(system, x, v, t, ctx, free):
     return out
 
 
-def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=20, rtol=1e-6, atol=0.0, cg_tol=1e-10,
+def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
                         cg_maxiter=500, line_search=8, max_step=1.0, merit="auto"):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
@@ -186,7 +186,8 @@ class ImplicitEuler(Integrator):
     """Backward Euler by projected Newton on the incremental potential (module docstring).
 
     Attributes:
-      newton_iters: maximal Newton iterations per step (>= 1).
+      newton_iters: maximal Newton iterations per step (>= 1; a converged step stops early,
+        so a generous cap costs nothing where it is not needed: stiff cloth takes ~70 from rest).
       rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the largest
         single-effect force at the predictor).
       cg_tol: tightest relative CG tolerance (the forcing term is looser early on);
@@ -196,7 +197,7 @@ class ImplicitEuler(Integrator):
       merit: ``"auto"``, ``"energy"`` or ``"residual"`` (see :func:`implicit_euler_step`).
     """
 
-    newton_iters: int = 20
+    newton_iters: int = 100
     rtol: float = 1e-6
     atol: float = 0.0
     cg_tol: float = 1e-10
