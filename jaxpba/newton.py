@@ -168,9 +168,13 @@ def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Option
 
     def solve(f, guess):
         x, info = minimize(f, linearize, guess, **kw)
-        return x, info
+        # aux as floats: integer/bool aux outputs trip custom_root's JVP (float0 tangents)
+        return x, tuple(jnp.asarray(a, dtype) for a in info)
 
     def tangent_solve(g, y):
         return solve_spd(g, y, adjoint_precond, tol=tol, maxiter=adjoint_maxiter)[0]
 
-    return lax.custom_root(gradient, x0, solve, tangent_solve, has_aux=True)
+    x, aux = lax.custom_root(gradient, x0, solve, tangent_solve, has_aux=True)
+    aux = jax.lax.stop_gradient(aux)
+    return x, NewtonInfo(iterations=aux[0].astype(jnp.int32), cg_iterations=aux[1].astype(jnp.int32),
+                         residual=aux[2], converged=aux[3] > 0.5)

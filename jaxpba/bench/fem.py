@@ -81,7 +81,8 @@ def bench_step(sizes, steps, baseline=True):
         rec = {"case": "falling_box", "n": n, "tets": mesh.num_elements, "vertices": mesh.num_vertices,
                "steps": steps, "ms_per_step": 1e3 * best / steps, "ms_per_newton": 1e3 * best / max(nw.sum(), 1),
                "newton_per_step": float(nw.mean()), "cg_per_newton": float(ncg.sum() / max(nw.sum(), 1)),
-               "max_rel_residual": float(res.max()), "compile_s": comp, "peak_rss_mb": peak_rss_mb(),
+               "max_rel_residual": float(res.max()),
+               "cg_per_step": float(ncg.mean()), "compile_s": comp, "peak_rss_mb": peak_rss_mb(),
                "min_y": float(np.asarray(x)[:, 1].min())}
         log(f"fem: box n={n} ({mesh.num_elements} tets): {rec['ms_per_step']:.1f} ms/step, "
             f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
@@ -101,6 +102,24 @@ def bench_step(sizes, steps, baseline=True):
                         "steps": k, "ms_per_step": 1e3 * best / k})
             log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
     return out
+
+
+def bench_stiff_cloth(n=32, steps=20, dt=1e-2, ks=1e8):
+    """Stiff cloth (ks = 1e8, dt = 1e-2, float64) under implicit Euler through simulate:
+    ms per step and the solver statistics (every step must converge)."""
+    import jaxpba as jp
+    scene = jp.cloth(n, ks=ks, dtype=np.float64)
+    integ = jp.ImplicitEuler()
+    f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, steps, integrator=integ, save_every=steps).stats)
+    s0 = scene.initial_state()
+    comp, best, st = _compile_then_time(f, scene, s0)
+    rec = {"case": "stiff_cloth", "n": n, "ks": ks, "dt": dt, "steps": steps, "ms_per_step": 1e3 * best / steps,
+           "newton_per_step": int(st.total_newton) / steps, "cg_per_step": int(st.total_cg) / steps,
+           "unconverged_steps": int(st.num_unconverged), "max_rel_residual": float(st.max_residual),
+           "compile_s": comp}
+    log(f"fem: stiff cloth {n}x{n} ks={ks:g}: {rec['ms_per_step']:.1f} ms/step, {rec['newton_per_step']:.1f} Newton/step, "
+        f"{rec['cg_per_step']:.0f} CG/step, unconverged {rec['unconverged_steps']}")
+    return [rec]
 
 
 def _beam_scene(n, dtype):
@@ -178,6 +197,11 @@ def _write(results):
         if r["case"] == "falling_box":
             L.append(f"| {r['tets']} | {r['ms_per_step']:.1f} | {r['ms_per_newton']:.1f} | {r['newton_per_step']:.2f} | "
                      f"{r['cg_per_newton']:.0f} | {r['peak_rss_mb']:.0f} |")
+    L += ["", "| stiff cloth | ms/step | Newton/step | CG/step | unconverged |", "|---|---|---|---|---|"]
+    for r in results:
+        if r["case"] == "stiff_cloth":
+            L.append(f"| {r['n']}x{r['n']} ks={r['ks']:g} | {r['ms_per_step']:.1f} | {r['newton_per_step']:.1f} | "
+                     f"{r['cg_per_step']:.0f} | {r['unconverged_steps']} |")
     L += ["", "| baseline | tets | ms/step |", "|---|---|---|"]
     for r in results:
         if r["case"] == "integrator_baseline":
@@ -227,9 +251,12 @@ def main(argv):
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--quick", action="store_true", help="smaller work-precision sweeps")
     ap.add_argument("--skip-wp", action="store_true", help="skip the work-precision sweep")
+    ap.add_argument("--skip-cloth", action="store_true", help="skip the stiff-cloth case")
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     results = bench_step([int(s) for s in a.sizes.split(",")], a.steps)
+    if not a.skip_cloth:
+        results += bench_stiff_cloth()
     if not a.skip_wp:
         results += bench_work_precision(a.quick)
     files = _write(results)

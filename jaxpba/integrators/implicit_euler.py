@@ -6,8 +6,9 @@ Each step finds the end-of-step positions ``x1`` (``v1 = (x1 - x0) / dt``) that 
 
 with Psi the scene's potential (:meth:`jaxpba.Scene.potential_energy`); non-conservative
 forces (damping, drag) enter the gradient ``g(x) = M (x - x_pred) / dt^2 - f(x, v, t1)``
-[N] consistently (their linearisation uses ``df/dv / dt``), and the merit falls back on
-the residual where no energy decides (:mod:`jaxpba.newton`). This is the classic
+[N] exactly, and the merit as a dissipation potential built from their linearisation at
+the step's start (exact for linear damping); the merit falls back on the residual only
+where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the classic
 ``M (v1 - v0) = dt f(x1, v1)`` divided by dt. Projected Newton (:func:`jaxpba.newton.minimize`):
 
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
@@ -103,6 +104,26 @@ def _has_full_energy(system, x, v, t, ctx):
     return True
 
 
+def _dissipation(system, x0, t1, dt, ctx, free):
+    """Potential of the forces without an energy (damping, drag, user forces), from their
+    linearisation at (x0, v = 0): ``Phi(x) = -f0 . u - u . (df/dv) u / (2 dt)`` with
+    ``u = x - x0``; its gradient is minus the linearised force (exact for linear damping:
+    alpha M, drag, beta K at the step's start). None if every force has an energy."""
+    effects = [e for e in getattr(system, "effects", ())
+               if e.force(x0, x0, t1, ctx) is not None and e.energy(x0, ctx) is None]
+    if not effects:
+        return None
+    z = jnp.zeros_like(x0)
+    f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in effects), z)
+    lins = [e.linearize(x0, z, t1, ctx) for e in effects]
+
+    def phi(x):
+        u = free * (x - x0)
+        df = sum((lin.jvp(z, u / dt).astype(x0.dtype) for lin in lins), z)
+        return -jnp.sum(f0 * u) - 0.5 * jnp.sum(u * df)
+    return phi
+
+
 def _force_scale(system, x, v, t, ctx, free):
     """Largest single-effect force norm [N] on the free particles at (x, v, t)."""
     out = jnp.zeros((), x.dtype)
@@ -117,9 +138,10 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
                         cg_maxiter=500, line_search=8, max_step=1.0, merit="auto"):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
-    ``merit``: ``"auto"`` (the incremental potential when every force has a potential,
-    else the residual), ``"energy"`` or ``"residual"``. Other arguments as in
-    :class:`ImplicitEuler`.
+    ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
+    forces without an energy, from their linearisation at the step's start), ``"energy"``
+    (the incremental potential of the effects' energies only) or ``"residual"`` (|g| only).
+    Other arguments as in :class:`ImplicitEuler`.
     """
     t1 = t + dt
     dtype = x0.dtype
@@ -134,10 +156,12 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         v = (x - x0) / dt
         return free * (Mh * (x - x_pred) - system.force(x, v, t1)) + (1.0 - free) * Mh * (x - x_pred)
 
-    use_energy = merit == "energy" or (merit == "auto" and _has_full_energy(system, x0, v0, t1, ctx))
+    use_energy = merit in ("energy", "auto")
+    dissipation = _dissipation(system, x0, t1, dt, ctx, free) if merit == "auto" else None
 
     def energy(x):
-        return 0.5 * jnp.sum(free * Mh * (x - x_pred) ** 2) + system.potential_energy(x)
+        e = 0.5 * jnp.sum(free * Mh * (x - x_pred) ** 2) + system.potential_energy(x)
+        return e if dissipation is None else e + dissipation(x)
 
     def linearize(x):
         v = (x - x0) / dt
