@@ -164,7 +164,7 @@ def test_gradients_wrt_material_match_fd():
         m = fem.lumped_mass(mesh, rho)
         if static:
             f = jnp.zeros_like(mesh.rest).at[:, 1].set(-9.8 * m)
-            x, _ = fem.equilibrium(el, mesh.rest, pinned=pinned, f_ext=f, newton_iters=5, rtol=1e-12)
+            x, _ = fem.equilibrium(el, mesh.rest, pinned=pinned, f_ext=f, rtol=1e-10)
             return jnp.mean(x[tip, 1])
         sc = jp.Scene.create(mesh.embed(), mass=m, pinned=pinned, effects=[el, jp.Gravity.create(dtype=np.float64)],
                              dtype=np.float64)

@@ -134,7 +134,7 @@ def test_implicit_rollout_gradient_matches_central_differences():
     X = np.asarray(mesh.embed())
     pinned = np.flatnonzero(X[:, 0] < 1e-9)
     tip = np.flatnonzero(X[:, 0] > 0.4 - 1e-9)
-    integ = jp.ImplicitEuler(rtol=1e-11)
+    integ = jp.ImplicitEuler(rtol=1e-8)
 
     def loss(p):
         el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=p[0], poisson=0.3, density=p[1])
