@@ -36,8 +36,11 @@ global arrays; ``jax.experimental.multihost_utils.process_allgather`` brings the
 """
 from __future__ import annotations
 
+import functools
+import logging
 import sys
 import time
+import warnings
 from typing import Any, Callable, List, Optional, Sequence
 
 import jax
@@ -45,19 +48,77 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import integrators as _integrators
+from . import struct
 from .forces import Gravity, LinearDrag
-from .lattice import LatticeSprings, _pads, _slices
+from .lattice import LatticeSprings, _slices
 from .scene import ParticleState, Scene
-from .simulate import Trajectory, check_dt, scan_frames, simulate as _simulate
+from .simulate import Trajectory, check_count, check_dt, scan_frames, simulate as _simulate
+from .springs import spring_law
 
-__all__ = ["stack", "unstack", "size", "simulate", "fit", "shard", "make_mesh", "batch_last_supported"]
+__all__ = ["stack", "unstack", "member", "size", "in_axes", "vmap", "simulate", "fit", "shard", "make_mesh",
+           "batch_last_supported", "layout_for", "EnsembleTrajectory", "LayoutFallbackWarning"]
 
 AXIS = "ensemble"
+logger = logging.getLogger(__name__)
+
+
+class LayoutFallbackWarning(UserWarning):
+    """:func:`simulate` with ``layout="auto"`` ran plain ``vmap``, not the batch-last layout."""
+
+
+@struct.dataclass
+class EnsembleTrajectory(Trajectory):
+    """A :class:`~jaxpba.Trajectory` with a leading member axis on every leaf, plus the
+    layout that produced it: ``layout`` (``"batch_last"`` or ``"vmap"``) and
+    ``layout_reason`` (why; for ``vmap`` under ``layout="auto"``, what kept the scene off
+    the batch-last path). Both static."""
+
+    layout: str = struct.static_field(default="vmap")
+    layout_reason: str = struct.static_field(default="")
 
 
 # ----------------------------------------------------------------- stacking
+def _batched(a) -> bool:
+    """Floating (and complex) leaves carry the member axis; integer and bool leaves are
+    index arrays and masks: structure, equal across members, never batched."""
+    return jnp.issubdtype(jnp.result_type(a), jnp.inexact)
+
+
+def in_axes(ensemble):
+    """The ``jax.vmap`` ``in_axes`` of a stacked pytree: 0 for its floating leaves, None
+    for its integer/bool (index) leaves, which :func:`stack` keeps unbatched."""
+    return jax.tree_util.tree_map(lambda a: 0 if _batched(a) else None, ensemble)
+
+
+def vmap(fn: Callable) -> Callable:
+    """``jax.vmap(fn)`` over stacked pytrees (every positional argument), with
+    :func:`in_axes` per argument; integer output leaves that do not depend on the member
+    (index arrays passed through) stay unbatched, the rest get a leading member axis.
+
+    >>> states = ensemble.vmap(lambda s: s.initial_state())(scenes)   # doctest: +SKIP
+    """
+    def run(*args):
+        axes = tuple(in_axes(a) for a in args)
+        shapes = jax.eval_shape(jax.vmap(fn, in_axes=axes), *args)
+        out_axes = jax.tree_util.tree_map(lambda a: 0 if _batched(a) else None, shapes)
+        try:
+            return jax.vmap(fn, in_axes=axes, out_axes=out_axes)(*args)
+        except ValueError:  # an integer output that does vary per member: batch it
+            return jax.vmap(fn, in_axes=axes)(*args)
+    return run
+
+
+def _path_name(path) -> str:
+    return jax.tree_util.keystr(path) or "<root>"
+
+
 def stack(members: Sequence[Any]):
-    """One pytree with a leading member axis from members of identical structure."""
+    """One pytree with a leading member axis from members of identical structure.
+
+    Floating leaves are stacked; integer (and bool) leaves -- spring endpoints, element
+    and anchor indices, masks -- must be equal in every member and are kept once,
+    unbatched: they are structure, never per-member parameters (see :func:`in_axes`).
+    """
     members = list(members)
     if not members:
         raise ValueError("stack: need at least one member")
@@ -66,28 +127,45 @@ def stack(members: Sequence[Any]):
         if d != defs[0]:
             raise ValueError(f"stack: member {k} has a different structure (static fields, effects or shapes) "
                              f"than member 0:\n  {d}\nvs\n  {defs[0]}")
-    shapes0 = [jnp.shape(a) for a in jax.tree_util.tree_leaves(members[0])]
+    paths0, _ = zip(*jax.tree_util.tree_flatten_with_path(members[0])[0]) if defs[0].num_leaves else ((), ())
+    leaves0 = jax.tree_util.tree_leaves(members[0])
     for k, m in enumerate(members[1:], 1):
-        for li, (a, s) in enumerate(zip(jax.tree_util.tree_leaves(m), shapes0)):
-            if jnp.shape(a) != s:
-                raise ValueError(f"stack: member {k} leaf {li} has shape {jnp.shape(a)}, member 0 has {s}")
-    return jax.tree_util.tree_map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *members)
+        for path, a, a0 in zip(paths0, jax.tree_util.tree_leaves(m), leaves0):
+            name = _path_name(path)
+            if jnp.shape(a) != jnp.shape(a0):
+                raise ValueError(f"stack: member {k} leaf {name} has shape {jnp.shape(a)}, member 0 has "
+                                 f"{jnp.shape(a0)}")
+            if _batched(a0) != _batched(a):
+                raise ValueError(f"stack: member {k} leaf {name} has dtype {jnp.result_type(a)}, member 0 has "
+                                 f"{jnp.result_type(a0)}")
+            if not _batched(a0) and not np.array_equal(np.asarray(a), np.asarray(a0)):
+                bad = int(np.flatnonzero(np.asarray(a).ravel() != np.asarray(a0).ravel())[0]) if np.ndim(a) else 0
+                raise ValueError(f"stack: member {k} leaf {name} is an integer (index) array that differs from "
+                                 f"member 0's (first at flat index {bad}); index arrays are structure and must be "
+                                 "equal across members")
+    return jax.tree_util.tree_map(
+        lambda *a: jnp.stack([jnp.asarray(x) for x in a]) if _batched(a[0]) else jnp.asarray(a[0]), *members)
 
 
 def size(ensemble) -> int:
-    """Number of members (the leading axis of the leaves)."""
-    leaves = jax.tree_util.tree_leaves(ensemble)
+    """Number of members (the leading axis of the floating leaves)."""
+    leaves = [a for a in jax.tree_util.tree_leaves(ensemble) if _batched(a)]
     if not leaves:
-        raise ValueError("ensemble: no array leaves")
+        raise ValueError("ensemble: no floating array leaves")
     sizes = {jnp.shape(a)[0] if jnp.ndim(a) else None for a in leaves}
     if len(sizes) != 1 or None in sizes:
         raise ValueError(f"ensemble: leaves must share one leading member axis, got sizes {sorted(map(str, sizes))}")
     return sizes.pop()
 
 
+def member(ensemble, k: int):
+    """Member ``k`` of a stacked pytree (index leaves are shared, returned as they are)."""
+    return jax.tree_util.tree_map(lambda a: a[k] if _batched(a) else a, ensemble)
+
+
 def unstack(ensemble) -> List[Any]:
     """The list of members of a stacked pytree."""
-    return [jax.tree_util.tree_map(lambda a: a[k], ensemble) for k in range(size(ensemble))]
+    return [member(ensemble, k) for k in range(size(ensemble))]
 
 
 # ----------------------------------------------------------------- devices
@@ -109,7 +187,8 @@ def shard(ensemble, mesh=None, axis_name: str = AXIS):
     if B % nd:
         raise ValueError(f"shard: {B} members do not split evenly over {nd} devices; use a multiple of {nd}")
     sh = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(axis_name))
-    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), ensemble)
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())     # index leaves: replicated
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh if _batched(a) else rep), ensemble)
 
 
 # ----------------------------------------------------------------- batch-last layout
@@ -118,28 +197,45 @@ _EXPLICIT = (_integrators.ExplicitEuler, _integrators.SymplecticEuler, _integrat
 _FAST_EFFECTS = (LatticeSprings, Gravity, LinearDrag)
 
 
-def batch_last_supported(scenes, states, integrator=None) -> bool:
-    """Whether :func:`simulate` can run these with the member axis trailing."""
+def layout_for(scenes, states, integrator=None):
+    """``(layout, reason)``: ``("batch_last", ...)`` when :func:`simulate` can run these with
+    the member axis trailing, else ``("vmap", what prevents it)``."""
     if not isinstance(scenes, Scene) or not isinstance(states, ParticleState):
-        return False
-    if scenes.colliders or states.attrs:
-        return False
-    if not all(type(e) in _FAST_EFFECTS for e in scenes.effects):
-        return False
+        return "vmap", f"{type(scenes).__name__} is not a particle Scene (batch-last covers particle scenes)"
+    if scenes.colliders:
+        return "vmap", f"hard colliders ({', '.join(type(c).__name__ for c in scenes.colliders)}) have no batch-last form"
+    if states.attrs:
+        return "vmap", f"particle attrs ({', '.join(sorted(states.attrs))}) have no batch-last form"
+    for k, e in enumerate(scenes.effects):
+        if type(e) not in _FAST_EFFECTS:
+            return "vmap", (f"effects[{k}] ({type(e).__name__}) has no batch-last form (it has: "
+                            f"{', '.join(c.__name__ for c in _FAST_EFFECTS)})")
     try:
         integ = _integrators.get(scenes.default_integrator if integrator is None else integrator)
-    except ValueError:
-        return False
-    return type(integ) in _EXPLICIT
+    except ValueError as e:
+        return "vmap", f"integrator: {e}"
+    if type(integ) not in _EXPLICIT:
+        return "vmap", f"integrator {getattr(integ, 'name', type(integ).__name__)!r} is not explicit"
+    return "batch_last", "particle scene of lattice springs/gravity/drag with an explicit integrator"
+
+
+def batch_last_supported(scenes, states, integrator=None) -> bool:
+    """Whether :func:`simulate` can run these with the member axis trailing (see :func:`layout_for`)."""
+    return layout_for(scenes, states, integrator)[0] == "batch_last"
 
 
 def _last(a):
     """Member axis (leading) to the end."""
-    return jnp.moveaxis(a, 0, -1)
+    return jnp.moveaxis(jnp.asarray(a), 0, -1)
 
 
 class _BatchLastSystem:
-    """The physics of a stacked particle :class:`Scene`, arrays (N, 3, B)."""
+    """The physics of a stacked particle :class:`Scene`, arrays (N, 3, B).
+
+    Lattice springs use the one spring law (:func:`jaxpba.springs.spring_law`) on the
+    lattice's own slices (:func:`jaxpba.lattice._slices`), with the member axis moved
+    next to the vector axis for the law and back, and the lattice's in-place slice adds.
+    """
 
     def __init__(self, scenes: Scene):
         self.inv_mass = _last(scenes.free / scenes.mass)[:, None, :]      # (N, 1, B)
@@ -147,11 +243,8 @@ class _BatchLastSystem:
         self.effects = []
         for e in scenes.effects:
             if isinstance(e, LatticeSprings):
-                fam = []
-                for k in range(len(e.offsets)):
-                    ks, kd, rest = (_last(jnp.asarray(a)) for a in (e.ks[k], e.kd[k], e.rest[k]))
-                    # scan-invariant: ks/r and kd/r once, so the step has no divisions
-                    fam.append((ks / rest, kd / rest, ks))
+                # per family (a, b, B) or (B,) for a scalar per member
+                fam = [tuple(_last(a[k]) for a in (e.ks, e.kd, e.rest)) for k in range(len(e.offsets))]
                 self.effects.append(("lattice", e, fam))
             elif isinstance(e, Gravity):
                 self.effects.append(("gravity", e, _last(e.g)[None]))     # (1, 3, B)
@@ -164,19 +257,13 @@ class _BatchLastSystem:
         nx, ny = e.shape
         B = x.shape[-1]
         X, V = x.reshape(nx, ny, 3, B), v.reshape(nx, ny, 3, B)
-        out = None
-        for (ks_r, kd_r, ks), off in zip(fam, e.offsets):
+        out = jnp.zeros_like(X)
+        for (ks, kd, rest), off in zip(fam, e.offsets):
             p, q = _slices(e.shape, off)
-            d, dv = X[q] - X[p], V[q] - V[p]                                # (a, b, 3, B)
-            s2 = jnp.sum(d * d, axis=2)                                      # (a, b, B)
-            inv_l = jnp.where(s2 > 0, jax.lax.rsqrt(jnp.where(s2 > 0, s2, 1.0)), 0.0)
-            l = s2 * inv_l                                                   # 0 where d = 0
-            n = d * inv_l[:, :, None, :]
-            mag = ks_r * l - ks + kd_r * jnp.sum(dv * n, axis=2)
-            f = mag[:, :, None, :] * n
-            pp, pq = _pads(e.shape, off)
-            term = jnp.pad(f, pp + ((0, 0),)) - jnp.pad(f, pq + ((0, 0),))
-            out = term if out is None else out + term
+            d = jnp.moveaxis(X[q] - X[p], 2, -1)                               # (a, b, B, 3)
+            dv = jnp.moveaxis(V[q] - V[p], 2, -1)
+            f = jnp.moveaxis(spring_law(d, dv, ks.astype(x.dtype), kd.astype(x.dtype), rest.astype(x.dtype)), -1, 2)
+            out = out.at[p].add(f).at[q].add(-f)
         return out.reshape(nx * ny, 3, B)
 
     def acceleration(self, x, v, t):
@@ -195,7 +282,7 @@ class _BatchLastSystem:
 def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check, unroll):
     integ = _integrators.get(scenes.default_integrator if integrator is None else integrator)
     system = _BatchLastSystem(scenes)
-    save = save if save is not None else (lambda s: s)
+    save_fn = save if save is not None else (lambda s: s)
     dt = jnp.asarray(dt, jnp.result_type(states.t))
 
     def to_first(x, v, t):
@@ -213,65 +300,79 @@ def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save
 
     B = states.x.shape[0]
     carry = (_last(states.x), _last(states.v), states.t, jnp.full((B,), -1, jnp.int32), jnp.asarray(0, jnp.int32))
-    s0 = jax.vmap(save)(states)
     carry, out = scan_frames(one, carry, steps, save_every,
-                             lambda c: (c[2], jax.vmap(save)(to_first(*c[:3]))),
+                             lambda c: (c[2], jax.vmap(save_fn)(to_first(*c[:3]))),
                              checkpoint=checkpoint, unroll=unroll)
-    if out is not None:
-        ts, saved = out
-        ts = ts.T                                                            # (B, F)
-        saved = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), saved)
-    else:
-        ts = jnp.zeros((B, 0), jnp.result_type(states.t))
-        saved = jax.tree_util.tree_map(lambda a: jnp.zeros((B, 0) + jnp.shape(a)[1:], jnp.result_type(a)), s0)
-    times = jnp.concatenate([jnp.asarray(states.t, ts.dtype)[:, None], ts], axis=1)
-    frames = jax.tree_util.tree_map(lambda a0, a: jnp.concatenate([jnp.asarray(a0)[:, None], a], axis=1), s0, saved)
+    if out is not None:   # (F-1, B, ...) -> (B, F-1, ...)
+        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), out)
     final = to_first(*carry[:3])
-    return Trajectory(times=times, frames=frames, final=final, first_nonfinite=carry[3])
+    # the one stitching of frames, per member
+    return jax.vmap(lambda s0, o, fin, bad: Trajectory.from_scan(s0, o, fin, bad, save))(states, out, final,
+                                                                                            carry[3])
+
+
+def _ensemble_traj(traj, layout, reason):
+    f = {k: getattr(traj, k) for k in ("times", "frames", "final", "first_nonfinite", "stats")}
+    return EnsembleTrajectory(**f, layout=layout, layout_reason=reason)
 
 
 def simulate(scenes, states, dt, steps: int, *, integrator=None, save_every: int = 1,
              save: Optional[Callable] = None, checkpoint: bool = False, check: bool = False,
-             unroll: int = 1, layout: str = "auto") -> Trajectory:
+             unroll: int = 1, layout: str = "auto") -> EnsembleTrajectory:
     """Simulate every member of an ensemble; ``jax.vmap(jaxpba.simulate)`` semantics.
 
     Args:
-      scenes, states: stacked scene and state (leading member axis B on every leaf).
+      scenes, states: stacked scene and state (leading member axis B on every floating
+        leaf; integer index leaves are shared, see :func:`stack`).
       dt: one step size for all members (scalar). steps, integrator, save_every, save,
         checkpoint, unroll: as :func:`jaxpba.simulate` (``save`` is a per-member function).
       check: track each member's first non-finite step (``first_nonfinite`` is (B,));
         nothing is raised.
-      layout: ``"auto"`` (batch-last when :func:`batch_last_supported`, else vmap),
-        ``"batch_last"`` (error if unsupported) or ``"vmap"``.
+      layout: ``"auto"`` (batch-last when :func:`layout_for` allows it, else vmap, with
+        one :class:`LayoutFallbackWarning` per reason and process and a log line on the
+        ``jaxpba.ensemble`` logger), ``"batch_last"`` (error if unsupported) or ``"vmap"``.
 
     Returns:
-      a :class:`~jaxpba.Trajectory` with a leading member axis on every leaf.
+      an :class:`EnsembleTrajectory` (a :class:`~jaxpba.Trajectory` with a leading member
+      axis on every leaf) whose ``layout``/``layout_reason`` say which layout ran and why.
     """
-    steps, save_every = int(steps), int(save_every)
-    if steps < 0:
-        raise ValueError(f"steps: must be >= 0, got {steps}")
-    if save_every < 1:
-        raise ValueError(f"save_every: must be >= 1, got {save_every}")
+    steps = check_count("steps", steps, 0)
+    save_every = check_count("save_every", save_every, 1)
     check_dt(dt)
     if jnp.ndim(dt) != 0:
         raise ValueError(f"dt: one scalar step for the ensemble, got shape {jnp.shape(dt)}")
     if layout not in ("auto", "batch_last", "vmap"):
         raise ValueError(f"layout: expected 'auto', 'batch_last' or 'vmap', got {layout!r}")
-    fast = batch_last_supported(scenes, states, integrator)
-    if layout == "batch_last" and not fast:
-        raise ValueError("layout='batch_last' supports particle Scenes of LatticeSprings, Gravity and LinearDrag "
-                         "with an explicit integrator, no hard colliders and no attrs; use layout='vmap'")
-    size(states)
-    if fast and layout != "vmap":
-        return _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint,
-                                    check, unroll)
+    try:
+        nb = size(scenes)
+    except ValueError as e:
+        raise ValueError(f"scenes: {e}") from e
+    try:
+        ns = size(states)
+    except ValueError as e:
+        raise ValueError(f"states: {e}") from e
+    if nb != ns:
+        raise ValueError(f"states: {ns} members, but scenes has {nb}; stack one state per scene")
+    can, why = layout_for(scenes, states, integrator)
+    if layout == "batch_last" and can != "batch_last":
+        raise ValueError(f"layout='batch_last' is not available: {why}; use layout='vmap'")
+    if can == "batch_last" and layout != "vmap":
+        tr = _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check, unroll)
+        return _ensemble_traj(tr, "batch_last", why)
+    if layout == "vmap":
+        why = "layout='vmap' was asked for"
+    else:   # Python's warning filter shows it once per call site
+        msg = f"jaxpba.ensemble.simulate: running jax.vmap, not the batch-last layout: {why}"
+        logger.info(msg)
+        warnings.warn(msg, LayoutFallbackWarning, stacklevel=2)
 
     def one(sc, st):
         # under vmap first_nonfinite is traced, so simulate records it and never raises
         return _simulate(sc, st, dt, steps, integrator=integrator, save_every=save_every, save=save,
                          checkpoint=checkpoint, check=check, unroll=unroll)
 
-    return jax.vmap(one)(scenes, states)
+    tr = jax.vmap(one, in_axes=(in_axes(scenes), in_axes(states)))(scenes, states)
+    return _ensemble_traj(tr, "vmap", why)
 
 
 # ----------------------------------------------------------------- ensemble fits
@@ -281,22 +382,26 @@ def fit(problems, optimizer, iterations: int, *, clip_norm: Optional[float] = No
 
     Each member has its own parameters and optimiser state (the step is ``jax.vmap`` of
     :func:`jaxpba.fit.make_step`'s), so the result equals fitting each member alone.
-    Shard ``problems`` with :func:`shard` to spread the members over devices.
+    Integer index leaves of the problems (spring endpoints, ...) are shared, never
+    batched. The compiled step is cached per optimiser object: a second ensemble fit
+    with new values does not trace again. Shard ``problems`` with :func:`shard` to
+    spread the members over devices.
 
     Returns:
       :class:`jaxpba.fit.FitResult` whose leaves carry the member axis; ``history.loss``
       and ``history.grad_norm`` are (iterations, B); ``loss`` is (B,).
     """
     from . import fit as _fit
+    iterations = check_count("iterations", iterations, 0)
     out = out or sys.stdout
     B = size(problems)
-    init_fn, step_fn = _fit.make_step(optimizer, clip_norm=clip_norm)
-    step = _compiled_vmapped_step(step_fn)
-    raw, opt_state = jax.vmap(init_fn)(problems)
+    init, step, finish = _compiled_ensemble_step(optimizer, clip_norm)
+    axes = in_axes(problems)
+    raw, opt_state = init(problems, axes)
     losses, gnorms, params = [], [], []
     t0 = time.perf_counter()
-    for k in range(int(iterations)):
-        raw, opt_state, val, gnorm, vals = step(problems, raw, opt_state)
+    for k in range(iterations):
+        raw, opt_state, val, gnorm, vals = step(problems, raw, opt_state, axes)
         val, gnorm = np.asarray(val), np.asarray(gnorm)
         if not (np.all(np.isfinite(val)) and np.all(np.isfinite(gnorm))):
             bad = int(np.flatnonzero(~(np.isfinite(val) & np.isfinite(gnorm)))[0])
@@ -307,18 +412,45 @@ def fit(problems, optimizer, iterations: int, *, clip_norm: Optional[float] = No
         if print_every and (k % print_every == 0 or k == iterations - 1):
             print(f"iter {k:5d}  loss mean {val.mean():.6e} max {val.max():.6e}  |grad| max {gnorm.max():.3e}  "
                   f"({B} members, {time.perf_counter() - t0:.1f} s)", file=out, flush=True)
-    final, values, (scene, state) = _finish(problems, raw)
+    final, values, (scene, state) = finish(problems, raw, axes)
     ph = jax.tree_util.tree_map(lambda *a: np.stack(a), *params) if params else {}
     hist = _fit.History(np.asarray(losses), np.asarray(gnorms), ph)
     return _fit.FitResult(raw=raw, values=values, scene=scene, state=state, loss=np.asarray(final),
-                          opt_state=opt_state, iteration=int(iterations), history=hist)
+                          opt_state=opt_state, iteration=iterations, history=hist)
 
 
-def _compiled_vmapped_step(step_fn):
-    return jax.jit(jax.vmap(step_fn))
+#: incremented each time an ensemble fit step is traced (tests check a second fit does not retrace)
+TRACE_COUNT = [0]
 
 
-@jax.jit
-@jax.vmap
-def _finish(problem, raw):
-    return problem.objective(raw), problem.values(raw), problem.apply(raw)
+@functools.lru_cache(maxsize=16)
+def _compiled_ensemble_step(optimizer, clip_norm):
+    """Jitted (init, step, finish) of an ensemble fit, cached per optimiser object; the
+    problems' in_axes (static, hashable after flattening) pick which leaves are batched."""
+    from .fit import make_step
+    init_fn, step_fn = make_step(optimizer, clip_norm=clip_norm)
+
+    def unflat(problems, axes):
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(problems), list(axes))
+
+    @functools.partial(jax.jit, static_argnums=1)
+    def init(problems, axes):
+        return jax.vmap(init_fn, in_axes=(unflat(problems, axes),))(problems)
+
+    @functools.partial(jax.jit, static_argnums=3)
+    def step(problems, raw, opt_state, axes):
+        TRACE_COUNT[0] += 1
+        return jax.vmap(step_fn, in_axes=(unflat(problems, axes), 0, 0))(problems, raw, opt_state)
+
+    @functools.partial(jax.jit, static_argnums=2)
+    def finish(problems, raw, axes):
+        pa = unflat(problems, axes)
+        out_axes = (0, 0, (pa.scene, pa.state))
+        return jax.vmap(lambda p, r: (p.objective(r), p.values(r), p.apply(r)), in_axes=(pa, 0),
+                        out_axes=out_axes)(problems, raw)
+
+    def flat_axes(fn):
+        return lambda problems, *a: fn(problems, *a[:-1], tuple(jax.tree_util.tree_leaves(
+            a[-1], is_leaf=lambda x: x is None)))
+
+    return flat_axes(init), flat_axes(step), flat_axes(finish)

@@ -33,13 +33,65 @@ from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
-__all__ = ["save_npz", "load_npz", "load_metadata", "write_vtk_series", "read_vtk_series",
+__all__ = ["NpzError", "save_npz", "load_npz", "load_metadata", "write_vtk_series", "read_vtk_series",
            "write_xdmf_series", "read_xdmf_series", "write_mesh_frames", "read_mesh_frames", "export",
            "scene_geometry", "MESH_HINT"]
 
 MESH_HINT = "mesh export needs meshio: pip install 'jaxpba[mesh]'"
 _META_KEY = "__jaxpba_metadata__"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+
+
+class NpzError(ValueError):
+    """A file is not a ``.npz`` written by :func:`save_npz`, or it is corrupt (its
+    checksum does not match)."""
+
+
+def _checksum(arrays: Dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array's name, dtype, shape and bytes (in name order)."""
+    import hashlib
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        a = np.asarray(arrays[key])
+        h.update(key.encode())
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _read_npz(path):
+    """(arrays, metadata or None) of an .npz; NpzError for anything that is not one."""
+    import zipfile
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except IsADirectoryError as e:
+        raise NpzError(f"{path}: is a folder, not an .npz file") from e
+    if magic[:2] != b"PK":
+        raise NpzError(f"{path}: not an .npz file written by jaxpba.io.save_npz (not a zip archive; "
+                       f"it starts with {magic!r})")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k != _META_KEY}
+            text = str(z[_META_KEY]) if _META_KEY in z.files else None
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
+        raise NpzError(f"{path}: corrupt or truncated .npz ({type(e).__name__}: {e})") from e
+    except ValueError as e:  # object arrays would need pickle: not ours
+        raise NpzError(f"{path}: not an .npz written by jaxpba.io.save_npz (it holds object arrays, "
+                       f"which are never loaded: {e})") from e
+    meta = None
+    if text is not None:
+        try:
+            meta = json.loads(text)
+        except ValueError as e:
+            raise NpzError(f"{path}: corrupt jaxpba metadata ({e})") from e
+        if not isinstance(meta, dict) or meta.get("format") != "jaxpba-npz":
+            raise NpzError(f"{path}: not a jaxpba .npz (metadata format {meta.get('format') if isinstance(meta, dict) else None!r})")
+        want = meta.get("sha256")
+        if want is not None and _checksum(arrays) != want:
+            raise NpzError(f"{path}: corrupt file: checksum mismatch (the arrays changed after it was written)")
+    return arrays, meta
 
 
 # ===================================================================== npz
@@ -171,7 +223,7 @@ def save_npz(path, tree, metadata: Optional[Mapping[str, Any]] = None, *, sideca
     arrays: Dict[str, np.ndarray] = {}
     spec = _encode(tree, "", arrays)
     from . import __version__
-    meta = {"format": "jaxpba-npz", "format_version": FORMAT_VERSION, "jaxpba": __version__,
+    meta = {"format": "jaxpba-npz", "format_version": FORMAT_VERSION, "jaxpba": __version__, "sha256": _checksum(arrays),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)}
                                                                    for k, v in arrays.items()},
             "metadata": json.loads(json.dumps(dict(metadata or {}), default=str)), "tree": spec}
@@ -186,8 +238,10 @@ def save_npz(path, tree, metadata: Optional[Mapping[str, Any]] = None, *, sideca
 
 def load_metadata(path) -> Dict[str, Any]:
     """The metadata document of a file written by :func:`save_npz` (``["metadata"]`` holds the user's)."""
-    with np.load(Path(path), allow_pickle=False) as z:
-        return json.loads(str(z[_META_KEY]))
+    _, meta = _read_npz(path)
+    if meta is None:
+        raise NpzError(f"{path}: a plain .npz without jaxpba metadata (not written by jaxpba.io.save_npz)")
+    return meta
 
 
 def load_npz(path, like=None, *, as_jax: Optional[bool] = None):
@@ -202,11 +256,11 @@ def load_npz(path, like=None, *, as_jax: Optional[bool] = None):
 
     jaxpba dataclasses (Trajectory, ParticleState, RigidState, FluidState, ...) are
     rebuilt by class; other classes come back as dicts of their fields. A plain ``.npz``
-    without jaxpba metadata comes back as a dict of arrays.
+    without jaxpba metadata comes back as a dict of arrays. The file's checksum is
+    verified: a corrupt file, or one that is not an ``.npz`` at all, raises
+    :class:`NpzError` (a ``ValueError``) saying so.
     """
-    with np.load(Path(path), allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != _META_KEY}
-        meta = json.loads(str(z[_META_KEY])) if _META_KEY in z.files else None
+    arrays, meta = _read_npz(path)
     if meta is None:
         return arrays
     tree = _decode(meta["tree"], arrays, as_jax)
@@ -421,8 +475,8 @@ def write_mesh_frames(path, vertices, faces, *, point_data=None) -> List[Path]:
     T = np.asarray(faces, np.int64)
     if T.ndim == 2 and T.shape[1] == 4:
         T = boundary_faces(T)[0]
-    cl = _cells({"triangle": T}) if T.size else [("vertex", np.arange(V.shape[1])[:, None])]
-    cl = [(t, c.astype(np.int32)) for t, c in cl]
+    # no faces: a point cloud (OBJ/PLY take surfaces only, so no vertex/line cells)
+    cl = [(t, c.astype(np.int32)) for t, c in _cells({"triangle": T})] if T.size else []
     F = V.shape[0]
     out = []
     for k in range(F):
@@ -524,7 +578,14 @@ def scene_geometry(scene, traj, *, fields: bool = True) -> Dict[str, Any]:
 def export(scene, traj, path, *, metadata: Optional[Mapping[str, Any]] = None):
     """Write a trajectory by ``path``'s suffix: ``.npz`` (always; the full trajectory),
     ``.pvd`` (VTK series), ``.xdmf`` (XDMF series), ``.obj`` / ``.ply`` (one surface or
-    point file per frame). Returns the written path (a list of paths for OBJ/PLY)."""
+    point file per frame: particle scenes write their points, springs are not written
+    as OBJ/PLY hold surfaces only). Returns the written path (a list of paths for OBJ/PLY).
+
+    The trajectory must belong to the scene (same particle count, body count or grid
+    shape): else a ``ValueError`` naming the mismatch, before anything is written.
+    """
+    from .viz.scenes import check_trajectory
+    check_trajectory(scene, traj)
     path = Path(path)
     suf = path.suffix.lower()
     if suf == ".npz":

@@ -38,6 +38,7 @@ def test_ensemble_equals_per_scene(ens):
                   static_argnums=2)
     one = jax.jit(lambda s, x: jp.simulate(s, x, 1e-3, 40, save_every=20))
     fast, plain = run(S, X, "batch_last"), run(S, X, "vmap")
+    assert (fast.layout, plain.layout) == ("batch_last", "vmap") and "lattice" in fast.layout_reason
     for b, (sc, st) in enumerate(zip(scenes, states)):
         ref = one(sc, st)
         for got in (fast, plain):
@@ -51,13 +52,44 @@ def test_vmap_fallback_for_graph_springs_and_contact():
     mk = lambda k: jp.cloth(3, ks=k, layout="graph", dtype=np.float64,
                             colliders=[jp.GroundPlane.create(height=-0.005)])
     S = ensemble.stack([mk(10.0), mk(30.0)])
-    X = jax.vmap(lambda s: s.initial_state())(S)
+    # index leaves (spring endpoints) are shared, not batched: one copy, in_axes None
+    assert S.effects[0].i.shape == (20,) and S.positions.shape == (2, 9, 3)
+    assert ensemble.in_axes(S).effects[0].i is None and ensemble.in_axes(S).positions == 0
+    X = ensemble.vmap(lambda s: s.initial_state())(S)
     assert not ensemble.batch_last_supported(S, X)
-    tr = ensemble.simulate(S, X, 1e-3, 30, save_every=10, save=lambda s: s.x[:, 1])
-    one = jp.simulate(mk(30.0), mk(30.0).initial_state(), 1e-3, 30, save_every=10, save=lambda s: s.x[:, 1])
-    np.testing.assert_allclose(tr.frames[1], one.frames, rtol=1e-12)
-    with pytest.raises(ValueError, match="batch_last"):
+    layout, why = ensemble.layout_for(S, X)
+    assert layout == "vmap" and "hard colliders (GroundPlane)" in why
+    with pytest.warns(ensemble.LayoutFallbackWarning, match="hard colliders"):
+        tr = ensemble.simulate(S, X, 1e-3, 30, save_every=10, save=lambda s: s.x[:, 1])
+    assert tr.layout == "vmap" and tr.layout_reason == why
+    for b, k in enumerate((10.0, 30.0)):       # each member equals its own single-scene run
+        one = jp.simulate(mk(k), mk(k).initial_state(), 1e-3, 30, save_every=10, save=lambda s: s.x[:, 1])
+        np.testing.assert_allclose(tr.frames[b], one.frames, rtol=1e-12)
+    assert not np.allclose(tr.frames[0], tr.frames[1])
+    np.testing.assert_array_equal(ensemble.member(S, 1).effects[0].i, mk(30.0).effects[0].i)
+    with pytest.raises(ValueError, match="batch_last.*hard colliders"):
         ensemble.simulate(S, X, 1e-3, 30, layout="batch_last")
+    with pytest.raises(ValueError, match="effects\\[0\\] \\(Springs\\) has no batch-last form"):
+        G = ensemble.stack([jp.cloth(3, ks=k, layout="graph", dtype=np.float64) for k in (1.0, 2.0)])
+        ensemble.simulate(G, ensemble.vmap(lambda s: s.initial_state())(G), 1e-3, 3, layout="batch_last")
+
+
+def test_stack_keeps_index_leaves_and_refuses_different_ones():
+    P = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    a = jp.Scene.create(P, effects=[jp.Springs.create([[0, 1], [1, 2]], positions=P, ks=5.0)])
+    b = jp.Scene.create(P, effects=[jp.Springs.create([[0, 2], [1, 2]], positions=P, ks=5.0)])
+    with pytest.raises(ValueError, match=r"member 1 leaf .effects\[0\]\.j is an integer \(index\) array that "
+                                         r"differs .*first at flat index 0"):
+        ensemble.stack([a, b])
+    S = ensemble.stack([a, a.replace(mass=2 * a.mass)])
+    assert S.effects[0].i.shape == (2,) and S.mass.shape == (2, 3) and ensemble.size(S) == 2
+
+
+def test_scene_and_state_counts_must_match():
+    S = ensemble.stack([member(k) for k in KS[:2]])
+    X = ensemble.stack([member(k).initial_state() for k in KS])
+    with pytest.raises(ValueError, match="states: 3 members, but scenes has 2"):
+        ensemble.simulate(S, X, 1e-3, 2)
 
 
 def test_stack_and_shard_errors():
@@ -72,21 +104,30 @@ def test_stack_and_shard_errors():
 
 
 def test_ensemble_fit_equals_per_member_fits():
-    """Two chains, each with its own hidden ks and target; one vmapped fit vs two fits."""
+    """Two graph-spring chains (integer endpoints i, j shared), each with its own hidden ks
+    and target; one vmapped fit vs two fits; a second ensemble fit does not retrace."""
     base = jp.chain(3, ks=100.0, kd=0.1, dtype=np.float64)
     spec = {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())}
     truth = ensemble.stack([jp.chain(3, ks=k, kd=0.1, dtype=np.float64) for k in (30.0, 60.0)])
-    tx = ensemble.simulate(truth, jax.vmap(lambda s: s.initial_state())(truth), 2e-3, 60, save_every=10).frames.x
+    tx = ensemble.simulate(truth, ensemble.vmap(lambda s: s.initial_state())(truth), 2e-3, 60,
+                           save_every=10).frames.x
     p0 = F.Problem.create(base, base.initial_state(), spec, loss=F.positions(tx[0]), dt=2e-3, steps=60,
                           save_every=10)
     probs = [p0, p0.replace(loss=F.positions(tx[1]))]
     opt = optax.adam(0.1)
-    res = ensemble.fit(ensemble.stack(probs), opt, 6)
+    stacked = ensemble.stack(probs)
+    assert stacked.scene.effects[0].i.shape == (2,)          # endpoints kept once, never batched
+    res = ensemble.fit(stacked, opt, 6)
     assert res.history.loss.shape == (6, 2) and res.loss.shape == (2,)
+    assert res.scene.effects[0].i.shape == (2,) and res.scene.effects[0].ks.shape == (2,) + np.shape(base.effects[0].ks)
     for b, p in enumerate(probs):
         one = F.fit(p, opt, 6)
         np.testing.assert_allclose(res.raw["ks"][b], one.raw["ks"], rtol=1e-12)
         np.testing.assert_allclose(res.history.loss[:, b], one.history.loss, rtol=1e-12)
+    n = ensemble.TRACE_COUNT[0]
+    again = ensemble.fit(ensemble.stack([p.replace(loss=F.positions(t)) for p, t in zip(probs, tx[::-1])]), opt, 2)
+    assert ensemble.TRACE_COUNT[0] == n                       # new targets: same compiled step
+    np.testing.assert_allclose(again.history.loss[0], res.history.loss[0, ::-1], rtol=1e-12)
 
 
 SHARDED = textwrap.dedent("""
@@ -100,7 +141,7 @@ SHARDED = textwrap.dedent("""
     assert jax.device_count() == 4, jax.devices()
     scenes = ensemble.stack([jp.cloth(3, ks=[k, k, 0.5 * k, 0.5 * k], kd=0.1, dtype=np.float64)
                              for k in np.linspace(20.0, 90.0, 8)])
-    states = jax.vmap(lambda s: s.initial_state())(scenes)
+    states = ensemble.vmap(lambda s: s.initial_state())(scenes)
     run = jax.jit(lambda s, x, lay: ensemble.simulate(s, x, 1e-3, 50, save_every=25, layout=lay),
                   static_argnums=2)
     mesh = ensemble.make_mesh()
@@ -112,7 +153,7 @@ SHARDED = textwrap.dedent("""
     base = jp.chain(3, ks=100.0, dtype=np.float64)
     spec = {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())}
     members = ensemble.stack([jp.chain(3, ks=k, dtype=np.float64) for k in (20.0, 40.0, 60.0, 80.0)])
-    tx = ensemble.simulate(members, jax.vmap(lambda s: s.initial_state())(members), 2e-3, 40, save_every=10).frames.x
+    tx = ensemble.simulate(members, ensemble.vmap(lambda s: s.initial_state())(members), 2e-3, 40, save_every=10).frames.x
     p0 = F.Problem.create(base, base.initial_state(), spec, dt=2e-3, steps=40, save_every=10, loss=F.positions(tx[0]))
     probs = ensemble.stack([p0.replace(loss=F.positions(t)) for t in tx])
     opt = optax.adam(0.1)

@@ -1,6 +1,6 @@
 """One-call helpers from a scene and its trajectory, dispatching on the scene type.
 
-Supported scenes (detected by their fields, so wrappers and subclasses work too):
+Supported scenes (dispatched on the scene's class; subclasses work too):
 
 * particle scenes (:class:`jaxpba.Scene`, :class:`jaxpba.PassiveScene`): particles and
   their springs (``Springs``, ``LatticeSprings``), 2D or 3D by the positions;
@@ -17,6 +17,7 @@ Supported scenes (detected by their fields, so wrappers and subclasses work too)
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -26,35 +27,105 @@ from . import animation as A
 from .geometry import convex_hull_mesh, rigid_shapes
 from . import plots as P
 
-__all__ = ["scene_kind", "animate", "frame_grid", "plot_energy", "energy_series", "spring_edges",
+__all__ = ["scene_kind", "check_trajectory", "animate", "frame_grid", "plot_energy", "energy_series", "spring_edges",
            "fem_element_values", "fluid_frames", "rigid_shapes"]
 
 
 # ------------------------------------------------------------------ detection
+def _loaded_class(module: str, name: str):
+    """``module.name`` if ``module`` is already imported, else None: a scene of that class
+    cannot exist without its module, so dispatch never imports a family (jax-cfd for
+    fluids) the user did not load."""
+    mod = sys.modules.get(module)
+    return getattr(mod, name, None) if mod is not None else None
+
+
+def _is(scene, module: str, name: str) -> bool:
+    cls = _loaded_class(module, name)
+    return cls is not None and isinstance(scene, cls)
+
+
 def _elastic(scene):
+    """The scene's first :class:`jaxpba.fem.Elastic` effect, or None."""
+    cls = _loaded_class("jaxpba.fem.effects", "Elastic")
+    if cls is None:
+        return None
     for e in getattr(scene, "effects", ()) or ():
-        m = getattr(e, "mesh", None)
-        if m is not None and hasattr(m, "elements") and hasattr(e, "material"):
+        if isinstance(e, cls):
             return e
     return None
 
 
 def scene_kind(scene) -> str:
-    """``"fluid"``, ``"rigid"``, ``"mixed"``, ``"fem"``, ``"plastic"``, ``"particles"`` or ``"passive"``."""
-    if hasattr(scene, "grid") and hasattr(scene, "boundary"):
+    """``"fluid"``, ``"rigid"``, ``"mixed"``, ``"fem"``, ``"plastic"``, ``"particles"`` or
+    ``"passive"``, by the scene's class (:class:`jaxpba.fluids.FluidScene`,
+    :class:`jaxpba.rigid.RigidScene`, :class:`jaxpba.rigid.MixedScene`,
+    :class:`jaxpba.fem.PlasticScene`, :class:`jaxpba.Scene` with or without a
+    :class:`jaxpba.fem.Elastic` effect, :class:`jaxpba.PassiveScene`; subclasses count)."""
+    if _is(scene, "jaxpba.fluids.scene", "FluidScene"):
         return "fluid"
-    if hasattr(scene, "rigid") and hasattr(scene, "particles"):
+    if _is(scene, "jaxpba.rigid.mixed", "MixedScene"):
         return "mixed"
-    if hasattr(scene, "inertia") and hasattr(scene, "points"):
+    if _is(scene, "jaxpba.rigid.scene", "RigidScene"):
         return "rigid"
-    if hasattr(scene, "plasticity") and hasattr(scene, "scene"):
+    if _is(scene, "jaxpba.fem.plasticity", "PlasticScene"):
         return "plastic"
-    if hasattr(scene, "effects") and hasattr(scene, "positions"):
+    if _is(scene, "jaxpba.scene", "Scene"):
         return "fem" if _elastic(scene) is not None else "particles"
-    if hasattr(scene, "positions") and callable(getattr(scene, "velocity", None)):
+    if _is(scene, "jaxpba.particles", "PassiveScene"):
         return "passive"
     raise TypeError(f"jaxpba.viz: unsupported scene type {type(scene).__name__} (expected a particle, FEM, "
                     "rigid, mixed or fluid scene)")
+
+
+def _frames_shape(traj, *fields):
+    fr = traj.frames
+    for f in fields:
+        fr = getattr(fr, f, None)
+        if fr is None:
+            raise ValueError(f"traj: its frames have no {'.'.join(fields)} (was it saved with a custom save=? "
+                             f"export and animate need the full state per frame)")
+    return np.shape(fr)
+
+
+def check_trajectory(scene, traj) -> str:
+    """Raise ``ValueError`` naming the mismatch if ``traj`` is not a trajectory of ``scene``
+    (particle count, body count or grid shape differ); returns the scene kind."""
+    kind = scene_kind(scene)
+    if np.ndim(traj.times) != 1:
+        raise ValueError(f"traj: expected one trajectory (times of shape (F,)), got times of shape "
+                         f"{np.shape(traj.times)} (an ensemble? pick a member)")
+    F = np.shape(traj.times)[0]
+
+    def count(what, got_shape, want, axis_name):
+        if len(got_shape) < 2 or got_shape[0] != F:
+            raise ValueError(f"traj: frames.{what} has shape {tuple(got_shape)}, expected ({F}, {want}, ...) "
+                             f"for {F} saved frames")
+        if got_shape[1] != want:
+            raise ValueError(f"traj: frames.{what} holds {got_shape[1]} {axis_name}, the scene has {want} "
+                             "(a trajectory of another scene?)")
+
+    if kind in ("particles", "fem", "passive"):
+        count("x", _frames_shape(traj, "x"), int(np.shape(scene.positions)[0]), "particles")
+    elif kind == "plastic":
+        count("x", _frames_shape(traj, "x"), int(np.shape(scene.scene.positions)[0]), "particles")
+    elif kind == "rigid":
+        count("x", _frames_shape(traj, "x"), int(scene.num_bodies), "bodies")
+    elif kind == "mixed":
+        count("rigid.x", _frames_shape(traj, "rigid", "x"), int(scene.rigid.num_bodies), "bodies")
+        count("particles.x", _frames_shape(traj, "particles", "x"), int(np.shape(scene.particles.positions)[0]),
+              "particles")
+    elif kind == "fluid":
+        vel = getattr(traj.frames, "velocity", None)
+        if vel is None:
+            raise ValueError("traj: its frames have no velocity (a fluid trajectory saves the full state)")
+        want = tuple(scene.grid.shape)
+        for c, u in enumerate(vel):
+            got = tuple(np.shape(u)[1:])
+            if np.shape(u)[0] != F or got != want:
+                raise ValueError(f"traj: frames.velocity[{c}] has grid shape {got}, the scene's grid is {want} "
+                                 "(a trajectory of another scene?)")
+    return kind
 
 
 def _times(traj):
@@ -64,11 +135,13 @@ def _times(traj):
 # ------------------------------------------------------------------ particles
 def spring_edges(scene) -> Optional[np.ndarray]:
     """(S, 2) particle pairs of every spring effect of a particle scene (None if none)."""
+    from ..lattice import LatticeSprings
+    from ..springs import Springs
     pairs = []
     for e in getattr(scene, "effects", ()) or ():
-        if hasattr(e, "pairs") and callable(e.pairs):
+        if isinstance(e, LatticeSprings):
             pairs.append(np.asarray(e.pairs()).reshape(-1, 2))
-        elif hasattr(e, "i") and hasattr(e, "j") and np.ndim(e.i) == 1:
+        elif isinstance(e, Springs):
             pairs.append(np.stack([np.asarray(e.i), np.asarray(e.j)], 1))
     return np.concatenate(pairs).astype(int) if pairs else None
 
@@ -215,9 +288,11 @@ def animate(scene, traj, path, **kw) -> Path:
     (``"vorticity"``/``"speed"``/scalar name), ``shapes`` for rigid bodies. At most
     ``max_frames`` (default 120) evenly spaced frames are drawn. For an ensemble
     (:mod:`jaxpba.ensemble`: leaves with a leading member axis) pass ``member=i``.
+    A trajectory of another scene (particle count, body count or grid shape differ) is
+    a ``ValueError`` naming the mismatch.
     """
     scene, traj = _member(scene, traj, kw.pop("member", None))
-    kind = scene_kind(scene)
+    kind = check_trajectory(scene, traj)
     if kw.get("frames") is None:
         kw.setdefault("max_frames", 120)
     if kind in ("particles", "passive"):
@@ -255,8 +330,9 @@ def _member(scene, traj, member):
         return scene, traj
     if not ens:
         raise ValueError("member: given, but traj is not an ensemble trajectory")
-    pick = lambda t: jax.tree_util.tree_map(lambda a: a[member], t)
-    return pick(scene), pick(traj)
+    from ..ensemble import member as _take
+    # the scene's integer index leaves are shared by all members (ensemble.stack)
+    return _take(scene, member), jax.tree_util.tree_map(lambda a: a[member], traj)
 
 
 def energy_series(scene, traj, member: Optional[int] = None) -> Dict[str, np.ndarray]:
