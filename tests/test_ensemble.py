@@ -110,7 +110,7 @@ def test_ensemble_fit_equals_per_member_fits():
     spec = {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())}
     truth = ensemble.stack([jp.chain(3, ks=k, kd=0.1, dtype=np.float64) for k in (30.0, 60.0)])
     tx = ensemble.simulate(truth, ensemble.vmap(lambda s: s.initial_state())(truth), 2e-3, 60,
-                           save_every=10).frames.x
+                           save_every=10, layout="vmap").frames.x
     p0 = F.Problem.create(base, base.initial_state(), spec, loss=F.positions(tx[0]), dt=2e-3, steps=60,
                           save_every=10)
     probs = [p0, p0.replace(loss=F.positions(tx[1]))]
