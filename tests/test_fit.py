@@ -122,12 +122,14 @@ def _bounce_problem(mode):
 
 
 @pytest.mark.parametrize("mode", ["hard", "penalty"])
-def test_gradients_through_contact_are_finite_and_nonzero(mode):
+def test_gradients_through_contact_match_finite_differences(mode):
+    """A bouncing particle: d loss / d (restitution or contact stiffness, initial velocity)
+    by autodiff equals 4th-order central differences in float64."""
     prob = _bounce_problem(mode)
+    rep = gradcheck.check_problem(prob, rtol=1e-6, eps=1e-4)
+    assert rep.ok, str(rep)
     g = jax.grad(prob.objective)(prob.init_raw())
-    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(g)]
-    assert all(np.all(np.isfinite(a)) for a in leaves)
-    assert abs(float(leaves[0])) > 0 and np.any(leaves[1] != 0)
+    assert abs(float(jax.tree_util.tree_leaves(g)[0])) > 0      # the contact parameter matters
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +141,8 @@ def long_chain():
 
 
 @pytest.mark.parametrize("window", [None, 2000])
-def test_fit_through_10k_step_rollout_has_finite_gradients(long_chain, window):
+def test_fit_through_10k_step_rollout_descends(long_chain, window):
+    """Long horizon (checkpointed, optionally truncated): three updates lower the loss."""
     guess, target = long_chain
     prob = F.Problem.create(guess, guess.initial_state(),
                             {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())},
@@ -147,7 +150,10 @@ def test_fit_through_10k_step_rollout_has_finite_gradients(long_chain, window):
                             checkpoint=True, window=window)
     res = F.fit(prob, optax.adam(0.1), 3)          # a 10^4-step fit: 3 updates
     assert np.all(np.isfinite(res.history.grad_norm)) and np.all(res.history.grad_norm > 0)
-    assert res.iteration == 3 and np.isfinite(res.loss) and np.all(np.isfinite(res.history.params["ks"]))
+    assert res.iteration == 3 and res.reason == "iterations"
+    ks = res.history.params["ks"]
+    assert np.all(np.diff(ks) < 0) and float(res.values["ks"]) < ks[-1]      # towards the true 80 from 200
+    assert res.loss < res.history.loss[0]
 
 
 def test_truncated_window_rollout_matches_forward():
@@ -161,10 +167,132 @@ def test_truncated_window_rollout_matches_forward():
 
 
 def test_clip_norm_bounds_the_update():
+    """sgd on a clipped gradient: the step is exactly lr * clip_norm, against the gradient
+    (without clipping it is lr * |g|)."""
     sc = jp.chain(3, ks=50.0, dtype=np.float64)
-    prob = F.Problem.create(sc, sc.initial_state(), {"ks": F.param(lambda s, st: s.effects[0].ks)},
-                            loss=F.final_state(jp.simulate(jp.chain(3, ks=20.0, dtype=np.float64),
-                                                           sc.initial_state(), 1e-3, 50)),
-                            dt=1e-3, steps=50)
-    res = F.fit(prob, optax.sgd(1e6), 1, clip_norm=1e-3)
-    assert abs(float(res.values["ks"]) - 50.0) <= 1e6 * 1e-3 * (1 + 1e-9)
+    v0 = np.array([[0.0, 0, 0], [0.3, 0, 0], [0.0, 0, 0.4]])
+    true = jp.chain(3, ks=20.0, dtype=np.float64)
+    prob = F.Problem.create(sc, sc.initial_state(v0), {"ks": F.param(lambda s, st: s.effects[0].ks)},
+                            loss=F.final_state(jp.simulate(true, true.initial_state(v0), 1e-3, 200)),
+                            dt=1e-3, steps=200)
+    g = float(jax.grad(prob.objective)(prob.init_raw())["ks"])
+    clip = abs(g) / 4                                     # the clip is active
+    assert abs(g) > 1e-8
+    lr = 2.0 / abs(g)
+    res = F.fit(prob, optax.sgd(lr), 1, clip_norm=clip)
+    np.testing.assert_allclose(float(res.values["ks"]) - 50.0, -np.sign(g) * lr * clip, rtol=1e-9)
+    free = F.fit(prob, optax.sgd(lr), 1)
+    np.testing.assert_allclose(float(free.values["ks"]) - 50.0, -lr * g, rtol=1e-9)
+
+
+def test_selecting_a_subtree_skips_integer_index_leaves():
+    """Selecting a whole Springs effect trains ks, kd, rest; its endpoints i, j (int) are
+    structure: never selected, unchanged by apply."""
+    sc = jp.chain(4, ks=np.array([10.0, 20.0, 30.0]), kd=0.1, dtype=np.float64)
+    prob = F.Problem.create(sc, sc.initial_state(), {"spr": F.param(lambda s, st: s.effects[0], F.positive())},
+                            loss=lambda tr: jnp.sum(tr.final.x ** 2), dt=1e-3, steps=2)
+    vals = prob.values(prob.init_raw())["spr"]
+    assert vals.i is None and vals.j is None
+    np.testing.assert_allclose(vals.ks, [10.0, 20.0, 30.0])
+    raw = jax.tree_util.tree_map(lambda a: a + np.log(2.0), prob.init_raw())
+    scene, _ = prob.apply(raw)
+    np.testing.assert_array_equal(scene.effects[0].i, sc.effects[0].i)
+    np.testing.assert_array_equal(scene.effects[0].j, sc.effects[0].j)
+    np.testing.assert_allclose(scene.effects[0].ks, [20.0, 40.0, 60.0])
+    g = jax.grad(prob.objective)(prob.init_raw())
+    assert {type(a).__name__ for a in jax.tree_util.tree_leaves(g)} and all(
+        jnp.issubdtype(a.dtype, jnp.floating) for a in jax.tree_util.tree_leaves(g))
+
+
+def test_problem_and_fit_argument_errors():
+    sc = jp.chain(3, gravity=None, dtype=np.float64)
+    tgt = jp.simulate(sc, sc.initial_state(), 1e-2, 40, save_every=10)          # 5 frames
+    spec = {"m": F.param(lambda s, st: s.mass, F.positive())}
+    with pytest.raises(ValueError, match="loss: target has 5 frames, the rollout has 3 saved frames"):
+        F.Problem.create(sc, sc.initial_state(), spec, loss=F.positions(tgt), dt=1e-2, steps=20, save_every=10)
+    with pytest.raises(ValueError, match="loss: keyframe 7 is outside"):
+        F.Problem.create(sc, sc.initial_state(), spec, loss=F.positions(tgt.frames.x[:2], keyframes=[1, 7]),
+                         dt=1e-2, steps=40, save_every=10)
+    with pytest.raises(ValueError, match=r"loss: target positions per frame have shape \(4, 3\)"):
+        F.Problem.create(sc, sc.initial_state(), spec, loss=F.positions(np.zeros((5, 4, 3))), dt=1e-2, steps=40,
+                         save_every=10)
+    with pytest.raises(ValueError, match="steps: must be an integer"):
+        F.Problem.create(sc, sc.initial_state(), spec, loss=F.positions(tgt), dt=1e-2, steps=40.5, save_every=10)
+    prob = F.Problem.create(sc, sc.initial_state(), spec, loss=F.positions(tgt), dt=1e-2, steps=40, save_every=10)
+    with pytest.raises(ValueError, match="iterations: must be >= 0, got -1"):
+        F.fit(prob, optax.adam(0.1), -1)
+    with pytest.raises(ValueError, match="grad_tol"):
+        F.fit(prob, optax.adam(0.1), 1, grad_tol=-1.0)
+    res = F.fit(prob, optax.adam(0.1), 0)
+    assert res.iteration == 0 and res.history.loss.shape == (0,) and res.reason == "iterations"
+
+
+@pytest.fixture(scope="module")
+def quick_problem():
+    true = jp.chain(3, ks=40.0, gravity=None, dtype=np.float64)
+    v0 = np.zeros((3, 3))
+    v0[2, 0] = 0.5
+    target = jp.simulate(true, true.initial_state(v0), 1e-2, 40, save_every=10)
+    guess = jp.chain(3, ks=100.0, gravity=None, dtype=np.float64)
+    return F.Problem.create(guess, guess.initial_state(v0),
+                            {"ks": F.param(lambda sc, st: sc.effects[0].ks, F.positive())},
+                            loss=F.positions(target), dt=1e-2, steps=40, save_every=10)
+
+
+def test_stopping_rules_say_why(quick_problem):
+    opt = optax.adam(0.2)
+    base = F.fit(quick_problem, opt, 30)
+    L, G = base.history.loss, base.history.grad_norm
+    assert base.reason == "iterations" and base.iteration == 30
+    tol = float(L[5])                                   # first iteration at or below it
+    k = int(np.flatnonzero(L <= tol)[0])
+    r = F.fit(quick_problem, opt, 30, loss_tol=tol)
+    assert r.reason == "loss_tol" and r.iteration == k + 1
+    np.testing.assert_array_equal(r.history.loss, L[:k + 1])
+    gt = float(np.sort(G)[3])
+    kg = int(np.flatnonzero(G <= gt)[0])
+    r = F.fit(quick_problem, opt, 30, grad_tol=gt)
+    assert r.reason == "grad_tol" and r.iteration == kg + 1
+    r = F.fit(quick_problem, opt, 30, param_rtol=0.5)    # adam's first step is ~lr in log ks: << 50%
+    assert r.reason == "param_rtol" and r.iteration == 1
+    r = F.fit(quick_problem, opt, 30, callback=lambda k, val, vals: k == 2)
+    assert r.reason == "callback" and r.iteration == 3
+
+
+def test_second_fit_with_new_values_does_not_retrace(quick_problem):
+    from jaxpba.fit import step
+    opt = optax.adam(0.05)
+    F.fit(quick_problem, opt, 2)
+    n = step.TRACE_COUNT[0]
+    other = quick_problem.replace(scene=quick_problem.scene.replace(mass=quick_problem.scene.mass * 1.5),
+                                  loss=F.positions(quick_problem.loss.target * 0.9))
+    F.fit(other, opt, 2)
+    assert step.TRACE_COUNT[0] == n
+
+
+def test_progress_lines_without_tqdm(quick_problem, monkeypatch):
+    import builtins
+    import io
+    real = builtins.__import__
+
+    def no_tqdm(name, *a, **kw):
+        if name.startswith("tqdm"):
+            raise ImportError(name)
+        return real(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_tqdm)
+    buf = io.StringIO()
+    F.fit(quick_problem, optax.adam(0.1), 20, progress=True, out=buf)
+    lines = buf.getvalue().splitlines()
+    assert [l.split()[1] for l in lines] == [f"{k}/20" for k in range(2, 21, 2)]
+    buf = io.StringIO()
+    F.fit(quick_problem, optax.adam(0.1), 3, out=buf)
+    assert buf.getvalue() == ""                          # off by default
+
+
+def test_windowed_rollout_keeps_first_nonfinite():
+    sc = jp.chain(3, ks=1e9, dtype=np.float64)           # explodes at this dt
+    tr = jax.jit(lambda s: F.rollout(s, s.initial_state(), 1e-2, 40, save_every=5, window=10, check=True))(sc)
+    ref = jax.jit(lambda s: jp.simulate(s, s.initial_state(), 1e-2, 40, save_every=5, check=True))(sc)
+    assert int(ref.first_nonfinite) > 0
+    assert int(tr.first_nonfinite) == int(ref.first_nonfinite)
