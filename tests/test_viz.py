@@ -35,6 +35,11 @@ def traj_of(frames, times):
     return final
 
 
+def jax_tree_index(tree, k, bodies):
+    import jax
+    return jax.tree_util.tree_map(lambda a: a[k][np.asarray(bodies)] if np.ndim(a) > 1 else a[k], tree)
+
+
 def stack(states):
     import jax
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
@@ -71,7 +76,7 @@ def test_particle_scene_one_call(cloth, tmp_path):
     scene, traj = cloth
     F = traj.num_frames
     assert viz.scene_kind(scene) == "particles"
-    assert viz.spring_edges(scene).shape == (scene.effects[0].i.shape[0], 2)
+    np.testing.assert_array_equal(viz.spring_edges(scene), np.stack([scene.effects[0].i, scene.effects[0].j], 1))
     is_gif(viz.animate(scene, traj, tmp_path / "cloth.gif", **SMALL), F)
     is_gif(viz.animate(scene, traj, tmp_path / "cloth2d.gif", view="2d", axes=(0, 1), **SMALL), F)
     is_png(viz.frame_grid(scene, traj, tmp_path / "cloth.png", n=4, **SMALL))
@@ -83,15 +88,36 @@ def test_particle_scene_one_call(cloth, tmp_path):
 def test_ensemble_member(cloth, tmp_path):
     import jax
     scene, traj = cloth
+    from jaxpba import ensemble
     ens = lambda t: jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), t)
+    S = ensemble.stack([scene, scene])          # spring endpoints stay shared
     with pytest.raises(ValueError, match="pass member=i"):
-        viz.animate(ens(scene), ens(traj), tmp_path / "e.gif")
-    is_gif(viz.animate(ens(scene), ens(traj), tmp_path / "e.gif", member=1, max_frames=2, **SMALL), 2)
+        viz.animate(S, ens(traj), tmp_path / "e.gif")
+    is_gif(viz.animate(S, ens(traj), tmp_path / "e.gif", member=1, max_frames=2, **SMALL), 2)
 
 
 def test_lattice_springs_edges():
-    scene = jp.cloth(3)  # lattice layout
-    assert viz.spring_edges(scene).shape == (scene.effects[0].num_springs, 2)
+    """The lattice's edges are the graph layout's springs (two independent constructions)."""
+    lat, gra = jp.cloth(3), jp.cloth(3, layout="graph")
+    e = viz.spring_edges(lat)
+    assert e.shape == (lat.effects[0].num_springs, 2)
+    as_set = lambda p: {tuple(sorted(map(int, r))) for r in p}
+    assert as_set(e) == as_set(np.stack([gra.effects[0].i, gra.effects[0].j], 1)) and len(as_set(e)) == len(e)
+
+
+def test_trajectory_of_another_scene_is_refused(cloth, tmp_path):
+    """A 25-particle trajectory is not drawn (or exported) onto a 16-particle cloth's springs."""
+    jio = pytest.importorskip("jaxpba.io")
+    small, big = jp.cloth(4), jp.cloth(5)
+    traj = jp.simulate(big, big.initial_state(), 1e-3, 2)
+    with pytest.raises(ValueError, match="frames.x holds 25 particles, the scene has 16"):
+        viz.animate(small, traj, tmp_path / "x.gif", **SMALL)
+    with pytest.raises(ValueError, match="frames.x holds 25 particles, the scene has 16"):
+        jio.export(small, traj, tmp_path / "x.pvd")
+    assert not list(tmp_path.iterdir())                 # nothing written
+    with pytest.raises(ValueError, match="custom save"):
+        viz.animate(small, jp.simulate(small, small.initial_state(), 1e-3, 2, save=lambda s: s.x[:, 1]),
+                    tmp_path / "y.gif")
 
 
 def test_diagnostics_dict(cloth, tmp_path):
@@ -181,7 +207,12 @@ def test_rigid(rigid, tmp_path):
     assert viz.scene_kind(scene) == "rigid"
     shapes = viz.rigid_shapes(scene)
     assert len(shapes) == 2 and shapes[0][0].shape == (8, 3) and shapes[0][1].shape == (12, 3)
+    np.testing.assert_allclose(np.abs(shapes[0][0]), np.broadcast_to([0.1, 0.2, 0.3], (8, 3)), rtol=1e-6)
+    assert {tuple(np.sign(v)) for v in shapes[0][0]} == {(a, b, c) for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)}
     is_gif(viz.animate(scene, traj, tmp_path / "rigid.gif", **SMALL), 3)
+    one = traj_of(stack([jax_tree_index(traj.frames, k, bodies=[0]) for k in range(3)]), traj.times)
+    with pytest.raises(ValueError, match="frames.x holds 1 bodies, the scene has 2"):
+        viz.animate(scene, one, tmp_path / "bad.gif")
     is_png(viz.frame_grid(scene, traj, tmp_path / "rigid.png", n=3, **SMALL))
     viz.plot_energy(scene, traj, tmp_path / "rigid_e.png", dpi=40)
     is_png(tmp_path / "rigid_e.png")
@@ -214,6 +245,14 @@ def test_fluid(fluid, quantity, tmp_path):
     scene, traj = fluid
     assert viz.scene_kind(scene) == "fluid"
     is_gif(viz.animate(scene, traj, tmp_path / f"{quantity}.gif", quantity=quantity, **SMALL), 3)
+    if quantity == "density":
+        np.testing.assert_array_equal(viz.fluid_frames(scene, traj, "density")["field"],
+                                      np.asarray(traj.frames.scalars["density"]))
+        fl = pytest.importorskip("jaxpba.fluids")
+        other = fl.FluidScene.create((8, 6), size=(1.0, 0.75))
+        with pytest.raises(ValueError, match=r"frames.velocity\[0\] has grid shape \(8, 8\), the scene's grid is "
+                                             r"\(8, 6\)"):
+            viz.animate(other, traj, tmp_path / "bad.gif")
 
 
 def test_fluid_grid_energy_field_arrays(fluid, tmp_path):
@@ -238,7 +277,9 @@ def test_fit_history_forms(tmp_path):
     viz.plot_parameters(hist, tmp_path / "p.png", dpi=40)
     is_png(tmp_path / "p.png")
     series = viz.flatten_params(params)
-    assert set(series) == {"ks", "kd[0]", "kd[1]"} and series["ks"].shape == (6,)
+    assert set(series) == {"ks", "kd[0]", "kd[1]"}
+    np.testing.assert_allclose(series["ks"], 10.0 + it)
+    np.testing.assert_allclose(series["kd[1]"], 0.2 * it)
     with pytest.raises(ValueError, match="no 'loss'"):
         viz.plot_fit_history({"params": params})
 
@@ -296,11 +337,16 @@ def test_fluid_3d_slice(tmp_path):
     scene = fl.FluidScene.create((4, 4, 4), size=1.0)
     rng = np.random.default_rng(2)
     s0 = scene.initial_state()
-    states = [s0.replace(velocity=tuple(jnp.asarray(rng.standard_normal((4, 4, 4))) for _ in range(3)),
-                         t=jnp.asarray(0.1 * k)) for k in range(2)]
+    h = 1.0 / 4
+    i = np.arange(4)[:, None, None] * np.ones((4, 4, 4))
+    j = np.arange(4)[None, :, None] * np.ones((4, 4, 4))
+    # a rigid rotation about z with rate c: u = -c y, v = c x, w = 0; vorticity_z = 2c
+    states = [s0.replace(velocity=(jnp.asarray(-c * (j + 0.5) * h), jnp.asarray(c * (i + 0.5) * h),
+                                   jnp.zeros((4, 4, 4))), t=jnp.asarray(0.1 * k)) for k, c in enumerate((1.0, 3.0))]
     traj = traj_of(stack(states), [0.0, 0.1])
     d = viz.fluid_frames(scene, traj, "vorticity")
     assert d["field"].shape == (2, 4, 4)
+    np.testing.assert_allclose(d["field"][:, 1:-1, 1:-1], np.broadcast_to([[[2.0]], [[6.0]]], (2, 2, 2)), rtol=1e-6)
     is_gif(viz.animate(scene, traj, tmp_path / "f3.gif", **SMALL), 2)
 
 
