@@ -192,3 +192,44 @@ def test_export_mixed_scene(tmp_path):
     assert r["cell_data"]["body"].shape == (2, 12 + 2 + 3)
     with pytest.raises(ValueError, match="XDMF series take one cell type"):
         jio.export(scene, traj_of(frames, [0.0, 0.1]), tmp_path / "mixed.xdmf")
+
+
+def test_npz_not_ours_or_corrupt_says_so(particles, tmp_path):
+    scene, traj = particles
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"\x80\x04 this is a pickle, not an npz")
+    with pytest.raises(jio.NpzError, match="not an .npz file written by jaxpba.io.save_npz"):
+        jio.load_npz(junk)
+    obj = tmp_path / "obj.npz"
+    np.savez(obj, a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(jio.NpzError, match="object arrays"):
+        jio.load_npz(obj)
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, a=np.arange(3))
+    np.testing.assert_array_equal(jio.load_npz(plain)["a"], np.arange(3))      # plain arrays still load
+    with pytest.raises(jio.NpzError, match="without jaxpba metadata"):
+        jio.load_metadata(plain)
+    p = jio.save_npz(tmp_path / "t.npz", traj, sidecar=False)
+    assert len(jio.load_metadata(p)["sha256"]) == 64
+    with np.load(p) as z:                      # one value changed, metadata kept: the checksum says so
+        arrays = {k: z[k] for k in z.files}
+    arrays["frames/x"] = arrays["frames/x"].copy()
+    arrays["frames/x"][1, 2, 0] += 1e-9
+    np.savez(tmp_path / "tampered.npz", **arrays)
+    with pytest.raises(jio.NpzError, match="checksum mismatch"):
+        jio.load_npz(tmp_path / "tampered.npz")
+    blob = p.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(jio.NpzError, match="corrupt or truncated"):
+        jio.load_npz(tmp_path / "trunc.npz")
+
+
+@needs_meshio
+@pytest.mark.parametrize("fmt", ["obj", "ply"])
+def test_particle_scene_to_obj_ply_writes_its_points(particles, fmt, tmp_path):
+    scene, traj = particles
+    paths = jio.export(scene, traj, tmp_path / f"chain.{fmt}")
+    assert len(paths) == traj.num_frames
+    r = jio.read_mesh_frames(paths)
+    np.testing.assert_allclose(r["points"], np.asarray(traj.frames.x), rtol=1e-6, atol=1e-7)
+    assert r["faces"].shape == (0, 3)

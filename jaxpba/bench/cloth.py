@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import simulate
 from ..builders import cloth
-from .common import best_time, log, report
+from .common import best_time, log, report, write_outputs
 
 KS, KD, DT = 50.0, 0.5, 1e-4
 G = np.array([0.0, -9.8, 0.0], np.float32)
@@ -128,6 +128,7 @@ def main(argv):
     ap.add_argument("--sizes", type=int, nargs="+", default=[32, 256])
     ap.add_argument("--steps", type=int, default=None, help="steps per timed run (default 5000 / 300)")
     ap.add_argument("--peers", action="store_true", help="also time Warp CPU if installed")
+    ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
     results = []
     for n in a.sizes:
@@ -161,4 +162,7 @@ def main(argv):
         rec["ratio_graph_vs_baseline"] = rec["jaxpba_graph_steps_per_s"] / rec["plain_jax_baseline_steps_per_s"]
         rec["checksum_sum_y"] = checks
         results.append(rec)
-    return report("cloth", results)
+    doc = report("cloth", results)
+    if a.out:
+        write_outputs("cloth", doc, folder=a.out)
+    return doc

@@ -1,4 +1,6 @@
-"""Shared helpers for benchmarks: timing, device/version info, the JSON document."""
+"""Shared helpers for benchmarks: timing, device/version info, the JSON document, and the
+one writer of tables and pictures (:func:`write_json`, :func:`write_table`,
+:func:`save_figure`, :func:`write_outputs`) into :func:`out_dir`."""
 from __future__ import annotations
 
 import json
@@ -8,11 +10,12 @@ import resource
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import jax
 
-__all__ = ["log", "best_time", "environment", "report", "out_dir", "peak_rss_mb"]
+__all__ = ["log", "best_time", "environment", "report", "out_dir", "peak_rss_mb", "dumps", "write_json",
+           "markdown_table", "write_table", "save_figure", "write_outputs"]
 
 
 def log(*args) -> None:
@@ -82,3 +85,74 @@ def report(name: str, results: List[Dict[str, Any]], files: List[str] = (), **ex
 
 def dumps(doc) -> str:
     return json.dumps(doc, indent=2, default=float)
+
+
+def _folder(folder) -> Path:
+    if folder is None:
+        return out_dir()
+    p = Path(folder)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def write_json(name: str, doc, folder: Optional[Path] = None) -> Path:
+    """``<out_dir>/<name>.json`` (indented; numpy scalars as floats)."""
+    p = _folder(folder) / f"{name}.json"
+    p.write_text(dumps(doc) + "\n")
+    return p
+
+
+def _cell(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, (int,)):
+        return str(v)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return f"{x:.4g}"
+
+
+def markdown_table(rows: Sequence[Dict[str, Any]], columns: Optional[Sequence[str]] = None) -> str:
+    """A GitHub markdown table of ``rows`` (dicts) over ``columns`` (default: keys of all
+    rows, in first-seen order); numbers to 4 significant digits, missing cells blank."""
+    rows = list(rows)
+    if columns is None:
+        columns = []
+        for r in rows:
+            columns += [k for k in r if k not in columns and not isinstance(r[k], (dict, list))]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        lines.append("| " + " | ".join(_cell(r[c]) if c in r else "" for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table(name: str, rows, columns=None, *, title: Optional[str] = None, folder: Optional[Path] = None) -> Path:
+    """``<out_dir>/<name>.md``: an optional ``# title`` and :func:`markdown_table`."""
+    p = _folder(folder) / f"{name}.md"
+    head = f"# {title}\n\n" if title else ""
+    p.write_text(head + markdown_table(rows, columns))
+    return p
+
+
+def save_figure(fig, name: str, *, dpi: int = 90, folder: Optional[Path] = None) -> Path:
+    """Save a matplotlib figure as ``<out_dir>/<name>.png`` and close it."""
+    p = _folder(folder) / (name if Path(name).suffix else f"{name}.png")
+    fig.savefig(p, dpi=dpi)
+    try:
+        import matplotlib.pyplot as plt
+        plt.close(fig)
+    except Exception:
+        pass
+    return p
+
+
+def write_outputs(name: str, doc: Dict[str, Any], columns=None, folder: Optional[Path] = None) -> List[Path]:
+    """The JSON document and a markdown table of its ``results``; returns the paths (and
+    records them in ``doc["files"]``)."""
+    files = [write_json(name, doc, folder),
+             write_table(name, doc.get("results", []), columns, title=f"bench {name}", folder=folder)]
+    doc.setdefault("files", [])
+    doc["files"] = list(doc["files"]) + [str(f) for f in files]
+    return files

@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import ensemble, simulate
 from ..builders import cloth
-from .common import best_time, log, report
+from .common import best_time, log, report, write_outputs
 
 DT = 1e-4
 WARP_CPU_LOOP_REFERENCE = 9.4e3   # scene-steps/s, shared/peers/README.md (16 x 16, 1 scene at a time)
@@ -35,6 +35,7 @@ def main(argv):
     ap.add_argument("--members", type=int, default=256)
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
     B, steps = a.members, a.steps
     base = cloth(a.n, ks=50.0, kd=0.5)
@@ -76,5 +77,8 @@ def main(argv):
     rec["ratio_ensemble_vs_warp_reference"] = rec["ensemble_scene_steps_per_s"] / WARP_CPU_LOOP_REFERENCE
     log(f"  ensemble {rec['ensemble_scene_steps_per_s']:.0f}, vmap {rec['ensemble_vmap_scene_steps_per_s']:.0f}, "
         f"loop {rec['loop_scene_steps_per_s']:.0f} scene-steps/s")
-    return report("ensemble", [rec], goals={"ratio_ensemble_vs_loop": ">= 2",
-                                            "ratio_ensemble_vs_warp_reference": ">= 10"})
+    doc = report("ensemble", [rec], goals={"ratio_ensemble_vs_loop": ">= 2",
+                                           "ratio_ensemble_vs_warp_reference": ">= 10"})
+    if a.out:
+        write_outputs("ensemble", doc, folder=a.out)
+    return doc

@@ -26,7 +26,7 @@ import numpy as np
 from .. import simulate
 from ..builders import cloth
 from .cloth import plain_jax_rollout
-from .common import best_time, log, report
+from .common import best_time, log, report, write_outputs
 
 DT = 1e-4
 
@@ -64,6 +64,7 @@ def main(argv):
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--steps", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
     scene = cloth(a.n, ks=50.0, kd=0.5)
     lat = scene.effects[0]
@@ -114,5 +115,8 @@ def main(argv):
         if lo and hi and lo is not hi:
             summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint'}[ck]}"] = \
                 hi["fwd_bwd_peak_mb"] / lo["fwd_bwd_peak_mb"]
-    return report("grad", results, summary=summary,
-                  goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
+    doc = report("grad", results, summary=summary,
+                 goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
+    if a.out:
+        write_outputs("grad", doc, folder=a.out)
+    return doc
