@@ -64,7 +64,9 @@ def main(argv=None):
         {"ks": fit.param(lambda sc, st: sc.effects[0].ks, fit.positive(), share=SHARE)},
         loss=fit.positions(target), dt=dt, steps=steps, save_every=every, checkpoint=True)
     print(f"fitting {len(GROUPS)} spring constants from a guess 2.5x off (optax L-BFGS, {a.iterations} iterations)")
-    res = fit.fit(problem, optax.lbfgs(), a.iterations, print_every=max(1, a.iterations // 10))
+    res = fit.fit(problem, optax.lbfgs(), a.iterations, print_every=max(1, a.iterations // 10),
+                  param_rtol=1e-9)       # stop when an update no longer moves the constants
+    print(f"stopped after {res.iteration} iterations: {res.reason}")
 
     got = np.array([float(k) for k in res.values["ks"]])
     rel = np.abs(got - TRUE) / TRUE

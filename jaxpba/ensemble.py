@@ -233,8 +233,8 @@ class _BatchLastSystem:
     """The physics of a stacked particle :class:`Scene`, arrays (N, 3, B).
 
     Lattice springs use the one spring law (:func:`jaxpba.springs.spring_law`) on the
-    lattice's own slices (:func:`jaxpba.lattice._slices`), with the member axis moved
-    next to the vector axis for the law and back, and the lattice's in-place slice adds.
+    lattice's own slices (:func:`jaxpba.lattice._slices`), its vector axis before the
+    trailing member axis (``axis=2``), and the lattice's in-place slice adds.
     """
 
     def __init__(self, scenes: Scene):
@@ -260,9 +260,9 @@ class _BatchLastSystem:
         out = jnp.zeros_like(X)
         for (ks, kd, rest), off in zip(fam, e.offsets):
             p, q = _slices(e.shape, off)
-            d = jnp.moveaxis(X[q] - X[p], 2, -1)                               # (a, b, B, 3)
-            dv = jnp.moveaxis(V[q] - V[p], 2, -1)
-            f = jnp.moveaxis(spring_law(d, dv, ks.astype(x.dtype), kd.astype(x.dtype), rest.astype(x.dtype)), -1, 2)
+            # (a, b, 3, B): the vector axis is 2, ks/kd/rest are (a, b, B) or (B,)
+            f = spring_law(X[q] - X[p], V[q] - V[p], ks.astype(x.dtype), kd.astype(x.dtype), rest.astype(x.dtype),
+                           axis=2)
             out = out.at[p].add(f).at[q].add(-f)
         return out.reshape(nx * ny, 3, B)
 

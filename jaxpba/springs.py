@@ -48,21 +48,25 @@ def per_length(ks, kd, rest):
     return jnp.where(pos, ks / r, ks), jnp.where(pos, kd / r, kd)
 
 
-def spring_law(d, dv, ks, kd, rest):
+def spring_law(d, dv, ks, kd, rest, *, axis: int = -1):
     """Force on the first endpoint of each spring (the module docstring's law).
 
     Args:
       d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s];
       ks, kd, rest: (...) or broadcastable: stiffness [N] (N/m at rest 0), damping [N s]
         (N s/m at rest 0), rest length [m] (>= 0).
+      axis: the vector axis of ``d``/``dv`` (default last; the batch-last ensemble passes
+        the axis before its trailing member axis, and ks/kd/rest broadcast against ``d``
+        without that axis).
     Returns:
-      (..., 3) f_p [N] (f_q = -f_p).
+      (..., 3) f_p [N] (f_q = -f_p), the vector along ``axis``.
     """
-    l = safe_norm(d)
-    n = _unit(d, l)
+    l = safe_norm(d, axis=axis)
+    le = jnp.expand_dims(l, axis)
+    n = jnp.where(le > 0, d / jnp.where(le > 0, le, 1.0), 0.0)
     k, c = per_length(ks, kd, rest)
-    mag = k * (l - rest) + c * jnp.sum(dv * n, axis=-1)
-    return mag[..., None] * n
+    mag = k * (l - rest) + c * jnp.sum(dv * n, axis=axis)
+    return jnp.expand_dims(mag, axis) * n
 
 
 spring_pair_forces = spring_law

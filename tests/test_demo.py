@@ -14,5 +14,8 @@ def test_demo_runs_small_and_writes_picture(tmp_path):
                        env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "recovered" in p.stdout and "iter" in p.stdout and f"wrote {out}" in p.stdout
+    assert "stopped after" in p.stdout
+    err = float(p.stdout.split("max relative constant error")[1].split()[0])
+    assert err < 1e-2, p.stdout                  # the hidden constants are recovered to 1%
     assert out.exists() and out.stat().st_size > 10_000
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
