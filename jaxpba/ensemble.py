@@ -1,8 +1,10 @@
 """Ensembles: many scenes in one compiled call, fits of whole ensembles, several devices.
 
-An *ensemble* is a scene (and state, problem, ...) pytree whose leaves carry a leading
-member axis B: build one with :func:`stack` (a list of members with equal structure) or
-``jax.vmap`` of a builder. Then
+An *ensemble* is a scene (and state, problem, ...) pytree whose floating leaves carry a
+leading member axis B: build one with :func:`stack` (a list of members with equal
+structure). Integer leaves (spring endpoints, element and anchor indices) are structure:
+equal in every member, kept once and never batched (``in_axes`` None: see
+:func:`in_axes`, and :func:`vmap` to map your own function over an ensemble). Then
 
 * :func:`simulate` runs all members in one call and returns a :class:`~jaxpba.Trajectory`
   whose leaves have a leading axis B (exactly what ``jax.vmap(jaxpba.simulate)`` returns).
@@ -10,7 +12,9 @@ member axis B: build one with :func:`stack` (a list of members with equal struct
   runs them with the member axis as the *trailing* array axis (x of shape (N, 3, B)):
   on XLA's CPU backend that vectorises across members, where plain ``vmap`` of the step
   is slowed by batched pads/scatters. Other scenes (graph springs, contact, rigid, FEM,
-  fluids) use ``jax.vmap``. Same results either way (tested); ``layout=`` chooses.
+  fluids) use ``jax.vmap``. Same results either way (tested); ``layout=`` chooses, and
+  the result's ``layout``/``layout_reason`` say which ran and why (a fallback under
+  ``layout="auto"`` also warns once, :class:`LayoutFallbackWarning`).
 * :func:`fit` fits every member of a stacked :class:`~jaxpba.fit.Problem` at once (one
   target per member), each with its own optimiser state: equal to per-member fits.
 * :func:`shard` places the member axis on a device mesh (``jax.sharding``); the
@@ -29,10 +33,10 @@ global arrays; ``jax.experimental.multihost_utils.process_allgather`` brings the
 >>> import jax, jax.numpy as jnp, jaxpba as jp
 >>> from jaxpba import ensemble
 >>> scenes = ensemble.stack([jp.cloth(4, ks=k) for k in (20.0, 40.0, 80.0)])
->>> states = jax.vmap(lambda s: s.initial_state())(scenes)
+>>> states = ensemble.vmap(lambda s: s.initial_state())(scenes)
 >>> traj = ensemble.simulate(scenes, states, 1e-3, 100, save_every=50)
->>> traj.frames.x.shape
-(3, 3, 16, 3)
+>>> traj.frames.x.shape, traj.layout
+((3, 3, 16, 3), 'batch_last')
 """
 from __future__ import annotations
 
@@ -95,7 +99,7 @@ def vmap(fn: Callable) -> Callable:
     :func:`in_axes` per argument; integer output leaves that do not depend on the member
     (index arrays passed through) stay unbatched, the rest get a leading member axis.
 
-    >>> states = ensemble.vmap(lambda s: s.initial_state())(scenes)   # doctest: +SKIP
+    >>> states = ensemble.vmap(lambda s: s.initial_state())(scenes)       # doctest: +SKIP
     """
     def run(*args):
         axes = tuple(in_axes(a) for a in args)

@@ -42,7 +42,7 @@ def main(argv):
     ks = 50.0 * (1.0 + 0.1 * np.arange(B) / B)
     members = [cloth(a.n, ks=float(k), kd=0.5) for k in ks]
     scenes = ensemble.stack(members)
-    states = jax.vmap(lambda s: s.initial_state())(scenes)
+    states = ensemble.vmap(lambda s: s.initial_state())(scenes)
     rec = {"members": B, "n": a.n, "particles": a.n * a.n, "springs": base.effects[0].num_springs, "steps": steps,
            "dtype": "float32", "integrator": "symplectic_euler"}
 
@@ -72,6 +72,7 @@ def main(argv):
     rec["max_abs_diff_ensemble_vs_loop_m"] = float(np.max(np.abs(out["ensemble"] - loop)))
     rec["max_abs_diff_vmap_vs_loop_m"] = float(np.max(np.abs(out["ensemble_vmap"] - loop)))
     rec["ratio_ensemble_vs_loop"] = rec["ensemble_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
+    rec["layout_auto"] = ensemble.simulate(scenes, states, DT, 1).layout
     rec["ratio_vmap_vs_loop"] = rec["ensemble_vmap_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
     rec["warp_cpu_loop_reference_scene_steps_per_s"] = WARP_CPU_LOOP_REFERENCE
     rec["ratio_ensemble_vs_warp_reference"] = rec["ensemble_scene_steps_per_s"] / WARP_CPU_LOOP_REFERENCE
