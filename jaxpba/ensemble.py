@@ -339,6 +339,9 @@ def simulate(scenes, states, dt, steps: int, *, integrator=None, save_every: int
     Returns:
       an :class:`EnsembleTrajectory` (a :class:`~jaxpba.Trajectory` with a leading member
       axis on every leaf) whose ``layout``/``layout_reason`` say which layout ran and why.
+
+    Compiled once per ensemble structure and static options: a second call with new
+    values (spring constants, states, dt) does not trace again.
     """
     steps = check_count("steps", steps, 0)
     save_every = check_count("save_every", save_every, 1)
@@ -361,22 +364,49 @@ def simulate(scenes, states, dt, steps: int, *, integrator=None, save_every: int
     if layout == "batch_last" and can != "batch_last":
         raise ValueError(f"layout='batch_last' is not available: {why}; use layout='vmap'")
     if can == "batch_last" and layout != "vmap":
-        tr = _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check, unroll)
-        return _ensemble_traj(tr, "batch_last", why)
-    if layout == "vmap":
-        why = "layout='vmap' was asked for"
-    else:   # Python's warning filter shows it once per call site
-        msg = f"jaxpba.ensemble.simulate: running jax.vmap, not the batch-last layout: {why}"
-        logger.info(msg)
-        warnings.warn(msg, LayoutFallbackWarning, stacklevel=2)
+        used = "batch_last"
+    else:
+        used = "vmap"
+        if layout == "vmap":
+            why = "layout='vmap' was asked for"
+        else:   # Python's warning filter shows it once per call site
+            msg = f"jaxpba.ensemble.simulate: running jax.vmap, not the batch-last layout: {why}"
+            logger.info(msg)
+            warnings.warn(msg, LayoutFallbackWarning, stacklevel=2)
+    tr = _simulate_jit(scenes, states, dt, steps=steps, integrator=integrator, save_every=save_every, save=save,
+                       checkpoint=checkpoint, check=check, unroll=unroll, layout=used,
+                       axes=(_flat_axes(scenes), _flat_axes(states)))
+    return _ensemble_traj(tr, used, why)
+
+
+def _flat_axes(tree):
+    return tuple(jax.tree_util.tree_leaves(in_axes(tree), is_leaf=lambda x: x is None))
+
+
+#: incremented each time an ensemble simulation is traced (tests check a second call does not retrace)
+SIMULATE_TRACE_COUNT = [0]
+
+
+def _simulate_impl(scenes, states, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll, layout,
+                   axes):
+    SIMULATE_TRACE_COUNT[0] += 1
+    if layout == "batch_last":
+        return _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check,
+                                    unroll)
 
     def one(sc, st):
         # under vmap first_nonfinite is traced, so simulate records it and never raises
         return _simulate(sc, st, dt, steps, integrator=integrator, save_every=save_every, save=save,
                          checkpoint=checkpoint, check=check, unroll=unroll)
 
-    tr = jax.vmap(one, in_axes=(in_axes(scenes), in_axes(states)))(scenes, states)
-    return _ensemble_traj(tr, "vmap", why)
+    ax = tuple(jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(t), list(a))
+               for t, a in zip((scenes, states), axes))
+    return jax.vmap(one, in_axes=ax)(scenes, states)
+
+
+# compiled once per scene structure and static options (scenes, states, dt are traced)
+_simulate_jit = jax.jit(_simulate_impl, static_argnames=("steps", "integrator", "save_every", "save", "checkpoint",
+                                                         "check", "unroll", "layout", "axes"))
 
 
 # ----------------------------------------------------------------- ensemble fits

@@ -170,3 +170,17 @@ def test_sharded_equals_unsharded_on_4_host_devices():
     p = subprocess.run([sys.executable, "-c", SHARDED], capture_output=True, text=True, env=env, timeout=300,
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert p.returncode == 0 and "SHARDED-OK" in p.stdout, p.stdout + p.stderr
+
+
+def test_second_simulate_with_new_values_does_not_retrace(ens):
+    scenes, states, S, X = ens
+    for layout in ("batch_last", "vmap"):
+        a = ensemble.simulate(S, X, 1e-3, 10, save_every=5, layout=layout)
+        n = ensemble.SIMULATE_TRACE_COUNT[0]
+        S2 = ensemble.stack([member(2.0 * k) for k in KS])
+        b = ensemble.simulate(S2, jax.tree_util.tree_map(lambda x: 0.5 * x, X), 2e-3, 10, save_every=5, layout=layout)
+        assert ensemble.SIMULATE_TRACE_COUNT[0] == n, layout
+        ref = jp.simulate(member(2.0 * KS[1]), ensemble.member(X, 1).replace(x=0.5 * X.x[1], v=0.5 * X.v[1]),
+                          2e-3, 10, save_every=5)
+        np.testing.assert_allclose(b.frames.x[1], ref.frames.x, rtol=1e-12, atol=1e-15)
+        assert not np.allclose(a.frames.x, b.frames.x)
