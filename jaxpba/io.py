@@ -330,6 +330,16 @@ def _split_cell_data(cd, cells):
     return out
 
 
+def _series_input(points, cells, times):
+    """(points (F, N, 3), F, times (F,), normalised cells) of a mesh time series."""
+    P = _pad3(points)
+    if P.ndim == 2:
+        P = P[None]
+    F = P.shape[0]
+    ts = np.arange(F, dtype=np.float64) if times is None else np.asarray(times, np.float64)
+    return P, F, ts, _cells(cells)
+
+
 def write_vtk_series(path, points, cells, *, times=None, point_data=None, cell_data=None,
                      binary: bool = True) -> Path:
     """A ParaView time series: ``<stem>_0000.vtu`` ... and the collection ``path`` (.pvd).
@@ -347,12 +357,7 @@ def write_vtk_series(path, points, cells, *, times=None, point_data=None, cell_d
     if path.suffix.lower() != ".pvd":
         path = path.with_suffix(".pvd")
     path.parent.mkdir(parents=True, exist_ok=True)
-    P = _pad3(points)
-    if P.ndim == 2:
-        P = P[None]
-    F = P.shape[0]
-    ts = np.arange(F, dtype=np.float64) if times is None else np.asarray(times, np.float64)
-    cl = _cells(cells)
+    P, F, ts, cl = _series_input(points, cells, times)
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     coll = ET.SubElement(root, "Collection")
     for k in range(F):
@@ -411,12 +416,7 @@ def write_xdmf_series(path, points, cells, *, times=None, point_data=None, cell_
             data_format = "HDF"
         except ImportError:
             data_format = "XML"
-    P = _pad3(points)
-    if P.ndim == 2:
-        P = P[None]
-    F = P.shape[0]
-    ts = np.arange(F, dtype=np.float64) if times is None else np.asarray(times, np.float64)
-    cl = _cells(cells)
+    P, F, ts, cl = _series_input(points, cells, times)
     if len(cl) > 1:  # meshio's XDMF series writer mishandles mixed topologies
         raise ValueError(f"cells: XDMF series take one cell type, got {[t for t, _ in cl]}; "
                          "write a VTK series (.pvd) instead")
