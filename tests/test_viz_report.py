@@ -97,3 +97,17 @@ def test_missing_and_failing_families(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "jaxpba.bench._fake_ok", ok)
     st = R.run_family("_fake_ok", True, tmp_path)
     assert st["status"] == "ok" and seen == [[]] and len(st["doc"]["results"]) == 8
+
+
+def test_bench_common_writes_tables_and_json(tmp_path):
+    from jaxpba.bench import common
+    rows = [{"n": 4, "steps_per_s": 1234.5678, "ok": True}, {"n": 8, "note": "x"}]
+    t = common.markdown_table(rows)
+    assert t.splitlines() == ["| n | steps_per_s | ok | note |", "|---|---|---|---|",
+                              "| 4 | 1235 | True |  |", "| 8 |  |  | x |"]
+    doc = {"benchmark": "t", "results": rows}
+    files = common.write_outputs("t", doc, folder=tmp_path / "out")
+    assert [f.name for f in files] == ["t.json", "t.md"] and doc["files"] == [str(f) for f in files]
+    import json
+    assert json.loads(files[0].read_text())["results"][0]["n"] == 4
+    assert files[1].read_text().startswith("# bench t\n\n| n |")
