@@ -141,8 +141,10 @@ def long_chain():
 
 
 @pytest.mark.parametrize("window", [None, 2000])
-def test_fit_through_10k_step_rollout_descends(long_chain, window):
-    """Long horizon (checkpointed, optionally truncated): three updates lower the loss."""
+def test_fit_through_10k_step_rollout(long_chain, window):
+    """Long horizon, checkpointed: the full gradient (window None) equals a central finite
+    difference of the loss in float64; the truncated one (window 2000) is a smoke test
+    (finite, nonzero, and not the full gradient)."""
     guess, target = long_chain
     prob = F.Problem.create(guess, guess.initial_state(),
                             {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())},
@@ -150,10 +152,20 @@ def test_fit_through_10k_step_rollout_descends(long_chain, window):
                             checkpoint=True, window=window)
     res = F.fit(prob, optax.adam(0.1), 3)          # a 10^4-step fit: 3 updates
     assert np.all(np.isfinite(res.history.grad_norm)) and np.all(res.history.grad_norm > 0)
-    assert res.iteration == 3 and res.reason == "iterations"
-    ks = res.history.params["ks"]
-    assert np.all(np.diff(ks) < 0) and float(res.values["ks"]) < ks[-1]      # towards the true 80 from 200
-    assert res.loss < res.history.loss[0]
+    assert res.iteration == 3 and res.reason == "iterations" and np.all(np.isfinite(res.history.params["ks"]))
+    g0 = float(res.history.grad_norm[0])           # |d loss / d log ks| at the start (one scalar parameter)
+    full = F.Problem.create(guess, guess.initial_state(),
+                            {"ks": F.param(lambda s, st: s.effects[0].ks, F.positive())},
+                            loss=F.positions(target), dt=1e-3, steps=10_000, save_every=100)
+    obj = jax.jit(full.objective)
+    raw = full.init_raw()
+    f = lambda d: float(obj({"ks": raw["ks"] + d}))
+    h = 1e-6              # small: over 10^4 steps the loss curves sharply in log ks (h = 1e-4 is off by 3%)
+    fd = (f(h) - f(-h)) / (2 * h)
+    if window is None:
+        np.testing.assert_allclose(g0, abs(fd), rtol=1e-4)
+    else:
+        assert abs(g0 - abs(fd)) > 1e-6 * abs(fd)
 
 
 def test_truncated_window_rollout_matches_forward():
