@@ -6,7 +6,7 @@ driver (:func:`simulate`); rigid bodies (:mod:`jaxpba.rigid`), elastic FEM
 """
 from . import integrators, struct, validate
 from .builders import chain, cloth, cloth_positions
-from .contact import GroundPlane, PenaltyContact, SphereCollider
+from .contact import GroundPlane, HardContact, PenaltyContact, SphereCollider
 from .geometry import Plane, Shape, Sphere
 from .diagnostics import angular_momentum, diagnostics, energy_report, kinetic_energy, linear_momentum
 from .effects import ConservativeEffect, Effect
@@ -14,7 +14,7 @@ from .forces import Aging, Gravity, LinearDrag, UserForce, VelocityField
 from .integrators import RK4, ExplicitEuler, ImplicitEuler, SymplecticEuler, VelocityVerlet
 from .lattice import LatticeSprings
 from .particles import PassiveScene
-from .scene import ParticleState, Scene
+from .scene import ParticleState, Scene, StabilityWarning
 from .simulate import NonFiniteError, Trajectory, simulate
 from .springs import Anchors, Springs, safe_norm
 
@@ -25,7 +25,7 @@ __all__ = [
     "Scene", "ParticleState", "Plane", "Sphere", "Shape", "PassiveScene", "Effect", "ConservativeEffect",
     "Gravity", "LinearDrag", "VelocityField", "UserForce", "Aging",
     "Springs", "Anchors", "LatticeSprings", "safe_norm",
-    "GroundPlane", "SphereCollider", "PenaltyContact",
+    "HardContact", "PenaltyContact", "GroundPlane", "SphereCollider", "StabilityWarning",
     "ExplicitEuler", "SymplecticEuler", "VelocityVerlet", "RK4", "ImplicitEuler",
     "kinetic_energy", "linear_momentum", "angular_momentum", "energy_report", "diagnostics",
     "cloth", "cloth_positions", "chain",

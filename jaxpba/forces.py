@@ -24,14 +24,15 @@ class Gravity(Effect):
     Attributes: g: (3,) acceleration [m/s^2], default (0, -9.8, 0) (y up).
     """
 
-    g: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, -9.8, 0.0], jnp.float32))
+    g: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.0, -9.8, 0.0], validate.default_float()))
 
     conservative = True
     label = "gravity"
 
     @classmethod
     def create(cls, g=(0.0, -9.8, 0.0), dtype=None):
-        g = np.asarray(g, dtype=dtype or np.float32) if not validate.is_tracer(g) else g
+        """Gravity ``g`` (3,) [m/s^2]; dtype: given, else JAX's default float."""
+        g = np.asarray(g, dtype=validate.float_dtype(None, dtype)) if not validate.is_tracer(g) else g
         validate.check_shape("gravity.g", g, (3,))
         validate.check_finite("gravity.g", g)
         return cls(g=jnp.asarray(g))
@@ -54,28 +55,44 @@ class Gravity(Effect):
 
 @struct.dataclass
 class LinearDrag(Effect):
-    """Linear drag ``f = -c (v - wind)``; c: () or (N,) [N s/m], wind: (3,) [m/s]."""
+    """Linear drag ``f = -c (v - wind)``; c: () or (N,) [N s/m], wind: (3,) [m/s].
+
+    ``active`` (static) is False when ``c`` was a concrete 0 at create time: nothing is
+    traced then (pass ``active=True`` to fit a drag that starts at 0).
+    """
 
     c: jnp.ndarray
-    wind: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+    wind: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(3, validate.default_float()))
+    active: bool = struct.static_field(default=True)
 
     label = "drag"
 
     @classmethod
-    def create(cls, c, wind=(0.0, 0.0, 0.0)):
+    def create(cls, c, wind=(0.0, 0.0, 0.0), *, active=None, dtype=None):
         validate.check_nonnegative("drag.c", c)
+        sh = validate.shape_of(c)
+        if len(sh) > 1:
+            raise ValueError(f"drag.c: expected shape () or (N,), got {sh}")
         validate.check_shape("drag.wind", np.asarray(wind), (3,))
-        return cls(c=jnp.asarray(c), wind=jnp.asarray(wind))
+        validate.check_finite("drag.wind", wind)
+        dt = validate.float_dtype(None, dtype)
+        if active is None:
+            active = not validate.is_zero(c)
+        return cls(c=jnp.asarray(c, dt), wind=jnp.asarray(wind, dt), active=bool(active))
 
     def _c(self, x):
         c = jnp.asarray(self.c, x.dtype)
         return c[:, None] if c.ndim == 1 else c
 
     def force(self, x, v, t, ctx=None):
+        if not self.active:
+            return None
         wind = self.wind.astype(x.dtype)
         return -self._c(x) * (v - wind)
 
     def linearize(self, x, v, t, ctx=None):
+        if not self.active:
+            return None
         c = self._c(x)
         return Linearization(lambda dx, dv: -c * dv, lambda dt: jnp.broadcast_to(dt * c, x.shape))
 
@@ -83,6 +100,11 @@ class LinearDrag(Effect):
         c = jnp.asarray(self.c)
         if c.ndim == 1 and c.shape[0] != num_particles:
             raise ValueError(f"drag.c: expected shape () or ({num_particles},), got {c.shape}")
+
+    def stability_terms(self, ctx):
+        N = ctx.mass.shape[0]
+        c = np.asarray(self.c, np.float64) if self.active else 0.0
+        return np.zeros(N), np.broadcast_to(c, (N,)).copy()
 
 
 @struct.dataclass

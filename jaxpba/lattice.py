@@ -72,17 +72,20 @@ class LatticeSprings(Effect):
     shape: Tuple[int, int] = struct.static_field()
     offsets: Tuple[Tuple[int, int], ...] = struct.static_field()
     project: bool = struct.static_field(default=True)
+    #: static, per offset: False where kd was a concrete 0 at create time (no damping traced)
+    damped: Tuple[bool, ...] = struct.static_field(default=None)
 
     conservative = True
     label = "springs"
 
     @classmethod
     def create(cls, shape, positions, *, offsets: Sequence[Tuple[int, int]] = STRUCTURAL + SHEAR,
-               ks=1.0, kd=0.0, rest=None, project: bool = True):
+               ks=1.0, kd=0.0, rest=None, project: bool = True, damped=None, dtype=None):
         """Lattice springs with rest lengths measured from ``positions`` ((nx*ny, 3)).
 
         ``ks``/``kd`` may be a scalar (all springs), or a sequence with one value or array
-        per offset.
+        per offset. ``damped`` (static; bool or one per offset): trace the damping term of
+        a family; default: unless its ``kd`` is a concrete 0.
         """
         nx, ny = int(shape[0]), int(shape[1])
         offsets = tuple((int(a), int(b)) for a, b in offsets)
@@ -92,7 +95,7 @@ class LatticeSprings(Effect):
         P = np.asarray(positions)
         validate.check_shape("positions", P, (nx * ny, 3))
         validate.check_finite("positions", P)
-        dtype = P.dtype if np.issubdtype(P.dtype, np.floating) else np.float32
+        dtype = validate.float_dtype(P, dtype)
         G = P.reshape(nx, ny, 3)
 
         def per_offset(val, name):
@@ -104,6 +107,7 @@ class LatticeSprings(Effect):
                 vals = [val] * len(offsets)
             out = []
             for k, (off, a) in enumerate(zip(offsets, vals)):
+                validate.check_nonnegative(f"{name}[{k}]", a)
                 a = jnp.asarray(a, dtype)
                 fs = family_shape((nx, ny), off)
                 if a.ndim != 0 and a.shape != fs:
@@ -121,11 +125,23 @@ class LatticeSprings(Effect):
             rest = per_offset(rest, "rest")
         for k, r in enumerate(rest):
             validate.check_positive(f"rest[{k}]", r)
+        kd_in = list(kd) if isinstance(kd, (list, tuple)) else [kd] * len(offsets)
         ksv, kdv = per_offset(ks, "ks"), per_offset(kd, "kd")
-        for k in range(len(offsets)):
-            validate.check_nonnegative(f"ks[{k}]", ksv[k])
-            validate.check_nonnegative(f"kd[{k}]", kdv[k])
-        return cls(ks=ksv, kd=kdv, rest=tuple(rest), shape=(nx, ny), offsets=offsets, project=project)
+        if damped is None:
+            damped = tuple(not validate.is_zero(a) for a in kd_in)
+        elif isinstance(damped, bool):
+            damped = (damped,) * len(offsets)
+        damped = tuple(bool(b) for b in damped)
+        if len(damped) != len(offsets):
+            raise ValueError(f"damped: expected {len(offsets)} entries (one per offset), got {len(damped)}")
+        return cls(ks=ksv, kd=kdv, rest=tuple(rest), shape=(nx, ny), offsets=offsets, project=project,
+                   damped=damped)
+
+    def _damped(self, k):
+        return True if self.damped is None else self.damped[k]
+
+    def _kd(self, k):
+        return self.kd[k] if self._damped(k) else None
 
     @property
     def num_springs(self) -> int:
@@ -167,7 +183,8 @@ class LatticeSprings(Effect):
         fams = []
         for k, off in enumerate(self.offsets):
             p, q = _slices(self.shape, off)
-            fams.append(spring_pair_forces(X[q] - X[p], V[q] - V[p], self.ks[k], self.kd[k], self.rest[k]))
+            dv = V[q] - V[p] if self._damped(k) else None
+            fams.append(spring_pair_forces(X[q] - X[p], dv, self.ks[k], self._kd(k), self.rest[k]))
         return self._scatter(fams, -1.0)
 
     def energy(self, x, ctx=None):
@@ -180,19 +197,38 @@ class LatticeSprings(Effect):
 
     def linearize(self, x, v, t, ctx=None):
         """Projected (``project=True``) stiffness and damping of every family at (x, v)."""
-        X, V = self._grid(x), self._grid(v)
+        X = self._grid(x)
         sl = [_slices(self.shape, off) for off in self.offsets]
         D = [X[q] - X[p] for p, q in sl]
-        DVel = [V[q] - V[p] for p, q in sl]
 
         def jvp(dx, dv):
             DX, DV = self._grid(dx), self._grid(dv)
-            fams = [spring_pair_jvp(D[k], DVel[k], self.ks[k], self.kd[k], self.rest[k],
-                                    DX[q] - DX[p], DV[q] - DV[p], self.project) for k, (p, q) in enumerate(sl)]
+            fams = [spring_pair_jvp(D[k], None, self.ks[k], self._kd(k), self.rest[k],
+                                    DX[q] - DX[p], DV[q] - DV[p] if self._damped(k) else None, self.project)
+                    for k, (p, q) in enumerate(sl)]
             return self._scatter(fams, -1.0)
 
         def diagonal(dt):
-            fams = [spring_pair_diag(D[k], self.ks[k], self.kd[k], self.rest[k], dt) for k in range(len(sl))]
+            fams = [spring_pair_diag(D[k], self.ks[k], self._kd(k), self.rest[k], dt) for k in range(len(sl))]
             return self._scatter(fams, 1.0)
 
         return Linearization(jvp, diagonal)
+
+    def stability_terms(self, ctx):
+        """Host-side (k, c) (N,) per-particle Gershgorin bounds [N/m], [N s/m] (see Springs)."""
+        from .springs import per_length
+        kr = np.zeros(self.shape)
+        cr = np.zeros(self.shape)
+        for k, off in enumerate(self.offsets):
+            fs = family_shape(self.shape, off)
+            kk, cc = per_length(np.asarray(self.ks[k], np.float64),
+                                np.asarray(self.kd[k], np.float64) if self._damped(k) else None,
+                                np.asarray(self.rest[k], np.float64))
+            p, q = _slices(self.shape, off)
+            for arr, val in ((kr, kk), (cr, cc)):
+                if val is None:
+                    continue
+                val = np.broadcast_to(np.asarray(val), fs)
+                arr[p] += 2 * val
+                arr[q] += 2 * val
+        return kr.ravel(), cr.ravel()

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import struct, validate
-from .scene import ParticleState
+from .scene import ParticleState, check_particle_state
 
 __all__ = ["PassiveScene", "advect_step", "ADVECTION_METHODS"]
 
@@ -55,7 +55,7 @@ class PassiveScene:
             raise ValueError("velocity: must be a function (x, t, params) -> (N, 3)")
         if integrator not in ADVECTION_METHODS:
             raise ValueError(f"integrator: unknown advection method {integrator!r}; choose one of {ADVECTION_METHODS}")
-        dtype = dtype or (P.dtype if np.issubdtype(P.dtype, np.floating) else np.float32)
+        dtype = validate.float_dtype(P, dtype)
         return cls(positions=jnp.asarray(P, dtype), params=params, velocity=velocity, default_integrator=integrator)
 
     def initial_state(self, *, attrs: Optional[Dict[str, Any]] = None, t=0.0) -> ParticleState:
@@ -66,6 +66,18 @@ class PassiveScene:
             if a.shape[:1] != x.shape[:1]:
                 raise ValueError(f"attrs[{k!r}]: leading dimension must be {x.shape[0]}, got shape {a.shape}")
         return ParticleState(x=x, v=self.velocity(x, t, self.params), t=t, attrs=attrs)
+
+    def preflight(self, state, dt, *, integrator=None, check: bool = False) -> None:
+        """Host-side checks before :func:`jaxpba.simulate` traces: a ParticleState of this
+        scene's particle count and dtype, and a known advection method."""
+        check_particle_state(state, self.positions.shape[0], self.positions.dtype, "PassiveScene")
+        method = self.default_integrator if integrator is None else integrator
+        if method not in ADVECTION_METHODS:
+            raise ValueError(f"integrator: unknown advection method {method!r}; choose one of {ADVECTION_METHODS}")
+
+    def energy_report(self, state):
+        """Passive particles carry no mass: the mean speed [m/s] of the field at them."""
+        return {"mean_speed": jnp.mean(jnp.sqrt(jnp.sum(state.v * state.v, -1)))}
 
     def step(self, state, dt, integrator=None):
         method = self.default_integrator if integrator is None else integrator

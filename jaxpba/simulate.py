@@ -25,11 +25,46 @@ __all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "check_dt"
 
 
 class NonFiniteError(FloatingPointError, ValueError):
-    """A simulation produced NaN/Inf; ``.step`` is the first bad step (1-based)."""
+    """A simulation produced NaN/Inf; ``.step`` is the first bad step (1-based).
 
-    def __init__(self, step: int, field: str = "state"):
+    The message names the step and what to change: a smaller ``dt`` (the scene's stable
+    step estimate when it has one, ``scene.stable_dt(integrator)``) or a sturdier
+    integrator. Attributes ``dt``, ``stable_dt``, ``integrator`` (None when unknown).
+    """
+
+    def __init__(self, step: int, field: str = "state", *, dt=None, stable_dt=None, integrator=None):
         self.step = int(step)
-        super().__init__(f"non-finite value in {field} first at step {self.step}")
+        self.dt, self.stable_dt, self.integrator = dt, stable_dt, integrator
+        msg = f"non-finite value in {field} first at step {self.step}"
+        if dt is not None:
+            msg += f" (dt = {float(dt):.3g} s"
+            msg += f", t = {self.step * float(dt):.3g} s after the start)"
+        advice = []
+        if stable_dt is not None and np.isfinite(stable_dt):
+            advice.append(f"use dt <= {float(stable_dt):.3g} s (this scene's stable step estimate"
+                          + (f" for {integrator!r})" if integrator else ")"))
+        else:
+            advice.append("use a smaller dt")
+        if integrator != "implicit_euler":
+            advice.append("or a sturdier integrator (integrator='implicit_euler')")
+        super().__init__(msg + "; " + " ".join(advice))
+
+    @classmethod
+    def for_scene(cls, step: int, scene, dt, integrator) -> "NonFiniteError":
+        """The error with the scene's own advice (``scene.stable_dt`` if it has one)."""
+        name = getattr(integrator, "name", integrator)
+        sdt = None
+        fn = getattr(scene, "stable_dt", None)
+        if callable(fn):
+            try:
+                sdt = float(fn(integrator))
+            except Exception:  # an estimate is advice, never a second error
+                sdt = None
+        try:
+            dtv = float(np.asarray(dt))
+        except Exception:
+            dtv = None
+        return cls(step, dt=dtv, stable_dt=sdt, integrator=name if isinstance(name, str) else None)
 
 
 @struct.dataclass
@@ -206,8 +241,8 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         preflight(state, dt, integrator=integrator, check=check)
     traj = _simulate_jit(scene, state, dt, steps=steps, integrator=integrator, save_every=save_every,
                          save=save, checkpoint=checkpoint, check=check, unroll=unroll)
-    if check and _is_concrete(traj.first_nonfinite):
-        traj.raise_if_nonfinite()
+    if check and _is_concrete(traj.first_nonfinite) and int(np.asarray(traj.first_nonfinite)) >= 0:
+        raise NonFiniteError.for_scene(int(np.asarray(traj.first_nonfinite)), scene, dt, integrator)
     return traj
 
 

@@ -42,26 +42,30 @@ def _unit(d, l):
 
 def per_length(ks, kd, rest):
     """(k, c): stiffness [N/m] and damping [N s/m] per unit length of the spring law:
-    ``ks / r`` and ``kd / r`` for r > 0, ``ks`` and ``kd`` for zero-length springs."""
+    ``ks / r`` and ``kd / r`` for r > 0, ``ks`` and ``kd`` for zero-length springs
+    (``c`` is None when ``kd`` is None)."""
     pos = rest > 0
     r = jnp.where(pos, rest, 1.0)
-    return jnp.where(pos, ks / r, ks), jnp.where(pos, kd / r, kd)
+    k = jnp.where(pos, ks / r, ks)
+    return k, (None if kd is None else jnp.where(pos, kd / r, kd))
 
 
 def spring_law(d, dv, ks, kd, rest):
     """Force on the first endpoint of each spring (the module docstring's law).
 
     Args:
-      d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s];
+      d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s] (unused when kd is None);
       ks, kd, rest: (...) or broadcastable: stiffness [N] (N/m at rest 0), damping [N s]
-        (N s/m at rest 0), rest length [m] (>= 0).
+        (N s/m at rest 0) or None (no damping term is traced), rest length [m] (>= 0).
     Returns:
       (..., 3) f_p [N] (f_q = -f_p).
     """
     l = safe_norm(d)
     n = _unit(d, l)
     k, c = per_length(ks, kd, rest)
-    mag = k * (l - rest) + c * jnp.sum(dv * n, axis=-1)
+    mag = k * (l - rest)
+    if c is not None:
+        mag = mag + c * jnp.sum(dv * n, axis=-1)
     return mag[..., None] * n
 
 
@@ -78,6 +82,9 @@ def spring_pair_energy(d, ks, rest):
 def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
     """Linearised f_p for perturbations ``ddx`` of d and ``ddv`` of dv.
 
+    (``dv`` is unused, the geometric damping term being dropped; ``ddv`` is unused when
+    ``kd`` is None.)
+
     Elastic block ``ks/r [n n^T + c (I - n n^T)]`` with ``c = 1 - r/l`` (clamped to >= 0
     when ``project``, which makes the stiffness positive semidefinite), damping block
     ``kd/r n n^T``. The geometric damping term (n varying with d) is dropped, as usual
@@ -90,10 +97,9 @@ def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
     if project:
         c = jnp.maximum(c, 0.0)
     ndx = jnp.sum(n * ddx, -1)
-    ndv = jnp.sum(n * ddv, -1)
     k, cd = per_length(ks, kd, rest)
     el = jnp.asarray(k)[..., None] * (ndx[..., None] * n + c[..., None] * (ddx - ndx[..., None] * n))
-    return el + (cd * ndv)[..., None] * n
+    return el if cd is None else el + (cd * jnp.sum(n * ddv, -1))[..., None] * n
 
 
 def spring_pair_diag(d, ks, kd, rest, dt):
@@ -104,12 +110,13 @@ def spring_pair_diag(d, ks, kd, rest, dt):
     c = jnp.maximum(jnp.where(l > 0, 1.0 - rest / lsafe, 0.0), 0.0)
     nn = n * n
     k, cd = per_length(ks, kd, rest)
-    return (dt * dt * k)[..., None] * (nn + c[..., None] * (1.0 - nn)) + (dt * cd)[..., None] * nn
+    out = (dt * dt * k)[..., None] * (nn + c[..., None] * (1.0 - nn))
+    return out if cd is None else out + (dt * cd)[..., None] * nn
 
 
 def spring_forces(x, v, i, j, ks, kd, rest):
-    """(N, 3) total spring forces on particles for springs (i[s], j[s])."""
-    fp = spring_pair_forces(x[j] - x[i], v[j] - v[i], ks, kd, rest)
+    """(N, 3) total spring forces on particles for springs (i[s], j[s]) (kd None: undamped)."""
+    fp = spring_pair_forces(x[j] - x[i], None if kd is None else v[j] - v[i], ks, kd, rest)
     return jnp.zeros_like(x).at[i].add(fp).at[j].add(-fp)
 
 
@@ -125,6 +132,9 @@ class Springs(Effect):
     Attributes:
       i, j: (S,) int32 endpoint indices.
       ks: (S,) or () stiffness [N]; kd: (S,) or () damping [N s]; rest: (S,) rest lengths [m].
+      damped: static; False when ``kd`` was zero at create time: no damping term is
+        traced (a later ``replace(kd=...)`` has no effect then; pass ``damped=True`` to
+        ``create`` to fit a damping that starts at 0).
     """
 
     i: jnp.ndarray
@@ -133,14 +143,19 @@ class Springs(Effect):
     kd: jnp.ndarray
     rest: jnp.ndarray
     project: bool = struct.static_field(default=True)
+    damped: bool = struct.static_field(default=True)
 
     conservative = True
     label = "springs"
 
     @classmethod
     def create(cls, pairs, *, positions=None, rest=None, ks=1.0, kd=0.0, project: bool = True,
-               dtype=None):
-        """Springs between ``pairs`` (S, 2); rest lengths from ``positions`` (N, 3) if not given."""
+               damped: Optional[bool] = None, dtype=None):
+        """Springs between ``pairs`` (S, 2); rest lengths from ``positions`` (N, 3) if not given.
+
+        ``damped`` (static): trace the damping term; default: unless ``kd`` is a concrete 0.
+        ``dtype``: default from ``positions`` (or ``rest``) by :func:`jaxpba.validate.float_dtype`.
+        """
         pairs_np = np.asarray(pairs)
         validate.check_shape("springs", pairs_np, (None, 2))
         if rest is None:
@@ -150,21 +165,20 @@ class Springs(Effect):
             P = np.asarray(positions)
             idx = validate.check_indices("springs", pairs_np, P.shape[0], distinct_rows=True)
             rest = np.linalg.norm(P[idx[:, 1]] - P[idx[:, 0]], axis=1)
-        dtype = dtype or (jnp.asarray(positions).dtype if positions is not None else jnp.asarray(rest).dtype)
-        if not jnp.issubdtype(dtype, jnp.floating):
-            dtype = jnp.float32
+        dtype = validate.float_dtype(positions if positions is not None else rest, dtype)
         S = pairs_np.shape[0]
-        obj = cls(i=jnp.asarray(pairs_np[:, 0], jnp.int32), j=jnp.asarray(pairs_np[:, 1], jnp.int32),
-                  ks=jnp.asarray(ks, dtype), kd=jnp.asarray(kd, dtype), rest=jnp.asarray(rest, dtype),
-                  project=project)
-        for name in ("ks", "kd", "rest"):
-            a = getattr(obj, name)
-            if a.ndim not in (0, 1) or (a.ndim == 1 and a.shape[0] != S):
-                raise ValueError(f"{name}: expected shape () or ({S},), got {a.shape}")
-        validate.check_positive("rest", obj.rest)
-        validate.check_nonnegative("ks", obj.ks)
-        validate.check_nonnegative("kd", obj.kd)
-        return obj
+        for name, a in (("ks", ks), ("kd", kd), ("rest", rest)):
+            sh = validate.shape_of(a)
+            if len(sh) not in (0, 1) or (len(sh) == 1 and sh[0] != S):
+                raise ValueError(f"{name}: expected shape () or ({S},), got {sh}")
+        validate.check_positive("rest", rest)
+        validate.check_nonnegative("ks", ks)
+        validate.check_nonnegative("kd", kd)
+        if damped is None:
+            damped = not validate.is_zero(kd)
+        return cls(i=jnp.asarray(pairs_np[:, 0], jnp.int32), j=jnp.asarray(pairs_np[:, 1], jnp.int32),
+                   ks=jnp.asarray(ks, dtype), kd=jnp.asarray(kd, dtype), rest=jnp.asarray(rest, dtype),
+                   project=project, damped=bool(damped))
 
     def validate(self, num_particles: int) -> None:
         if validate.is_tracer(self.i):
@@ -172,8 +186,14 @@ class Springs(Effect):
         validate.check_indices("springs", np.stack([np.asarray(self.i), np.asarray(self.j)], 1),
                                num_particles, distinct_rows=True)
 
+    @property
+    def _kd(self):
+        return self.kd if self.damped else None
+
     def force(self, x, v, t, ctx=None):
-        return spring_forces(x, v, self.i, self.j, self.ks, self.kd, self.rest)
+        i, j = self.i, self.j
+        fp = spring_law(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd, self.rest)
+        return jnp.zeros_like(x).at[i].add(fp).at[j].add(-fp)
 
     def energy(self, x, ctx=None):
         return spring_energy(x, self.i, self.j, self.ks, self.rest)
@@ -181,78 +201,148 @@ class Springs(Effect):
     def linearize(self, x, v, t, ctx=None):
         """Projected (``project=True``) spring stiffness and damping at (x, v)."""
         i, j = self.i, self.j
-        d, dvel = x[j] - x[i], v[j] - v[i]
+        d = x[j] - x[i]
 
         def jvp(dx, dv):
-            df = spring_pair_jvp(d, dvel, self.ks, self.kd, self.rest, dx[j] - dx[i], dv[j] - dv[i], self.project)
+            df = spring_pair_jvp(d, None, self.ks, self._kd, self.rest, dx[j] - dx[i],
+                                 dv[j] - dv[i] if self.damped else None, self.project)
             return jnp.zeros_like(x).at[i].add(df).at[j].add(-df)
 
         def diagonal(dt):
-            dg = spring_pair_diag(d, self.ks, self.kd, self.rest, dt)
+            dg = spring_pair_diag(d, self.ks, self._kd, self.rest, dt)
             return jnp.zeros_like(x).at[i].add(dg).at[j].add(dg)
 
         return Linearization(jvp, diagonal)
 
+    def stability_terms(self, ctx):
+        """Host-side (k, c) (N,) per-particle Gershgorin bounds of the stiffness [N/m] and
+        damping [N s/m] rows (for :meth:`jaxpba.Scene.stable_dt`)."""
+        N = ctx.mass.shape[0]
+        k, c = per_length(np.asarray(self.ks, np.float64), np.asarray(self.kd, np.float64) if self.damped else None,
+                          np.asarray(self.rest, np.float64))
+        S = self.i.shape[0]
+        k = np.broadcast_to(np.asarray(k), (S,))
+        ii, jj = np.asarray(self.i), np.asarray(self.j)
+        kr = np.zeros(N)
+        np.add.at(kr, ii, 2 * k)
+        np.add.at(kr, jj, 2 * k)
+        cr = np.zeros(N)
+        if c is not None:
+            c = np.broadcast_to(np.asarray(c), (S,))
+            np.add.at(cr, ii, 2 * c)
+            np.add.at(cr, jj, 2 * c)
+        return kr, cr
+
 
 @struct.dataclass
 class Anchors(Effect):
-    """Zero-length springs from particles to fixed points.
+    """Zero-length springs from particles to fixed points: :func:`spring_law` with rest 0.
 
-    ``f = -k (x_p - a) - c v_p``; energy ``k |x_p - a|^2 / 2``.
+    ``f_p = ks (a - x_p) + kd ((-v_p) . n) n`` with ``n`` the unit vector from x_p to a;
+    energy ``ks |x_p - a|^2 / 2``.
 
     Attributes:
       index: (A,) int32 particle indices; point: (A, 3) anchor positions [m];
-      k: (A,) or () stiffness [N/m]; c: (A,) or () damping [N s/m].
+      ks: (A,) or () stiffness [N/m]; kd: (A,) or () damping [N s/m] (along the spring);
+      damped: static, False when ``kd`` was a concrete 0 at create time (not traced).
     """
 
     index: jnp.ndarray
     point: jnp.ndarray
-    k: jnp.ndarray
-    c: jnp.ndarray
+    ks: jnp.ndarray
+    kd: jnp.ndarray
+    damped: bool = struct.static_field(default=True)
 
     conservative = True
     label = "anchors"
 
     @classmethod
-    def create(cls, index, point, *, k=1.0, c=0.0, dtype=None):
+    def create(cls, index, point, *, ks=None, kd=None, k=None, c=None, damped: Optional[bool] = None,
+               dtype=None):
+        """Anchors of particles ``index`` (A,) to ``point`` (A, 3) or (3,).
+
+        ``k``/``c`` are deprecated aliases of ``ks``/``kd`` (DeprecationWarning).
+        """
+        import warnings
+        if k is not None:
+            if ks is not None:
+                raise ValueError("anchors.ks: give ks or its deprecated alias k, not both")
+            warnings.warn("Anchors.create(k=...) is deprecated; use ks=", DeprecationWarning, stacklevel=2)
+            ks = k
+        if c is not None:
+            if kd is not None:
+                raise ValueError("anchors.kd: give kd or its deprecated alias c, not both")
+            warnings.warn("Anchors.create(c=...) is deprecated; use kd=", DeprecationWarning, stacklevel=2)
+            kd = c
+        ks = 1.0 if ks is None else ks
+        kd = 0.0 if kd is None else kd
         idx = np.atleast_1d(np.asarray(index))
         pt = np.asarray(point)
         if pt.ndim == 1:
             pt = pt[None]
         validate.check_shape("anchors.point", pt, (idx.shape[0], 3))
         validate.check_finite("anchors.point", pt)
-        dtype = dtype or (pt.dtype if np.issubdtype(pt.dtype, np.floating) else jnp.float32)
-        obj = cls(index=jnp.asarray(idx, jnp.int32), point=jnp.asarray(pt, dtype),
-                  k=jnp.asarray(k, dtype), c=jnp.asarray(c, dtype))
-        validate.check_nonnegative("anchors.k", obj.k)
-        validate.check_nonnegative("anchors.c", obj.c)
-        return obj
+        dtype = validate.float_dtype(pt, dtype)
+        A = idx.shape[0]
+        for name, a in (("anchors.ks", ks), ("anchors.kd", kd)):
+            sh = validate.shape_of(a)
+            if sh not in ((), (A,)):
+                raise ValueError(f"{name}: expected shape () or ({A},), got {sh}")
+            validate.check_nonnegative(name, a)
+        if damped is None:
+            damped = not validate.is_zero(kd)
+        return cls(index=jnp.asarray(idx, jnp.int32), point=jnp.asarray(pt, dtype),
+                   ks=jnp.asarray(ks, dtype), kd=jnp.asarray(kd, dtype), damped=bool(damped))
+
+    @property
+    def k(self):
+        """Deprecated alias of :attr:`ks`."""
+        return self.ks
+
+    @property
+    def c(self):
+        """Deprecated alias of :attr:`kd`."""
+        return self.kd
 
     def validate(self, num_particles: int) -> None:
         if not validate.is_tracer(self.index):
             validate.check_indices("anchors.index", self.index, num_particles)
 
-    def _kc(self, dtype):
-        k = jnp.broadcast_to(self.k, self.index.shape)[:, None].astype(dtype)
-        c = jnp.broadcast_to(self.c, self.index.shape)[:, None].astype(dtype)
-        return k, c
+    def _params(self, dtype):
+        ks = self.ks.astype(dtype)
+        kd = self.kd.astype(dtype) if self.damped else None
+        return ks, kd, jnp.zeros((), dtype)
 
     def force(self, x, v, t, ctx=None):
-        k, c = self._kc(x.dtype)
-        f = -k * (x[self.index] - self.point) - c * v[self.index]
-        return jnp.zeros_like(x).at[self.index].add(f)
+        ks, kd, rest = self._params(x.dtype)
+        idx = self.index
+        f = spring_law(self.point.astype(x.dtype) - x[idx], None if kd is None else -v[idx], ks, kd, rest)
+        return jnp.zeros_like(x).at[idx].add(f)
 
     def energy(self, x, ctx=None):
-        return 0.5 * jnp.sum(self.k * jnp.sum((x[self.index] - self.point) ** 2, -1))
+        return jnp.sum(spring_pair_energy(self.point.astype(x.dtype) - x[self.index], self.ks.astype(x.dtype),
+                                          jnp.zeros((), x.dtype)))
 
     def linearize(self, x, v, t, ctx=None):
-        k, c = self._kc(x.dtype)
+        ks, kd, rest = self._params(x.dtype)
         idx = self.index
+        d = self.point.astype(x.dtype) - x[idx]
 
         def jvp(dx, dv):
-            return jnp.zeros_like(x).at[idx].add(-k * dx[idx] - c * dv[idx])
+            # d = a - x_p, so a change dx_p changes d by -dx_p (and dv by -dv_p)
+            df = spring_pair_jvp(d, None, ks, kd, rest, -dx[idx], None if kd is None else -dv[idx], True)
+            return jnp.zeros_like(x).at[idx].add(df)
 
         def diagonal(dt):
-            return jnp.zeros_like(x).at[idx].add(jnp.broadcast_to(dt * dt * k + dt * c, (idx.shape[0], 3)))
+            return jnp.zeros_like(x).at[idx].add(spring_pair_diag(d, ks, kd, rest, dt))
 
         return Linearization(jvp, diagonal)
+
+    def stability_terms(self, ctx):
+        N = ctx.mass.shape[0]
+        A = self.index.shape[0]
+        kr, cr = np.zeros(N), np.zeros(N)
+        np.add.at(kr, np.asarray(self.index), np.broadcast_to(np.asarray(self.ks, np.float64), (A,)))
+        if self.damped:
+            np.add.at(cr, np.asarray(self.index), np.broadcast_to(np.asarray(self.kd, np.float64), (A,)))
+        return kr, cr

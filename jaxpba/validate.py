@@ -10,16 +10,61 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
     "is_tracer", "shape_of", "check_shape", "check_finite", "check_positive",
     "check_nonnegative", "check_indices", "check_scalar_positive", "first_index",
+    "default_float", "float_dtype", "is_zero",
 ]
 
 
 def is_tracer(x) -> bool:
     return isinstance(x, jax.core.Tracer)
+
+
+def default_float():
+    """JAX's default float dtype: float64 with ``jax_enable_x64``, else float32."""
+    return jnp.result_type(float)
+
+
+def float_dtype(data=None, dtype=None):
+    """The library's one dtype policy for builders and ``create`` methods.
+
+    ``dtype`` if given; else the floating dtype of ``data`` when JAX represents it as is
+    (a float32 array stays float32); else JAX's default float (:func:`default_float`),
+    so nothing ever asks JAX for float64 while x64 is disabled (no truncation warning).
+    """
+    if dtype is not None:
+        dt = np.dtype(dtype)
+        if not np.issubdtype(dt, np.floating) and dt != jnp.bfloat16:
+            raise ValueError(f"dtype: expected a floating dtype, got {dt}")
+        return jax.dtypes.canonicalize_dtype(dt)
+    if data is not None:
+        dt = getattr(data, "dtype", None)
+        if dt is None:
+            dt = np.asarray(data).dtype
+        dt = np.dtype(dt)
+        if (np.issubdtype(dt, np.floating) or dt == jnp.bfloat16) and jax.dtypes.canonicalize_dtype(dt) == dt:
+            return dt
+    return np.dtype(default_float())
+
+
+def is_zero(x) -> bool:
+    """True only for a concrete value that is zero everywhere (tracers: False).
+
+    Used at create time to leave terms with a zero coefficient out of the traced step.
+    """
+    if x is None:
+        return True
+    if is_tracer(x):
+        return False
+    try:
+        a = np.asarray(x)
+    except Exception:
+        return False
+    return bool(a.size == 0 or np.all(a == 0))
 
 
 def shape_of(x):

@@ -18,9 +18,10 @@ POS = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1.0, 0.0]])
     (dict(mass=np.ones(4)), r"mass: expected shape \(3\)"),
     (dict(pinned=[0, 5]), r"pinned\[1\]: index 5 out of range"),
     (dict(inv_mass=[1.0, -2.0, 0.0]), r"inv_mass\[1\]: must be >= 0"),
+    (dict(inv_mass=[1.0, 1.0, 0.0], mass=2.0), r"mass: give mass or inv_mass, not both"),
 ])
 def test_scene_validation_messages(kwargs, match):
-    args = dict(positions=POS, mass=1.0)
+    args = dict(positions=POS)
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         jp.Scene.create(args.pop("positions"), **args)
@@ -65,14 +66,22 @@ def test_other_validation_messages():
         scene.initial_state(velocities=np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"attrs\['colour'\]: leading dimension must be 3"):
         scene.initial_state(attrs={"colour": np.zeros((2, 3))})
-    with pytest.raises(ValueError, match="ground.restitution: must be in"):
-        jp.GroundPlane.create(restitution=1.5)
-    with pytest.raises(ValueError, match="ground.stiffness: must be >= 0"):
-        jp.GroundPlane.create(stiffness=-1.0, mode="penalty")
-    with pytest.raises(ValueError, match="ground.mode: must be one of"):
-        jp.GroundPlane.create(mode="soft")
-    with pytest.raises(ValueError, match="sphere.radius: must be > 0"):
-        jp.SphereCollider.create([0, 0, 0], -1.0)
+    with pytest.raises(ValueError, match=r"contact.restitution: must be in \[0.0, 1.0\]"):
+        jp.HardContact.create(jp.Plane.create(), restitution=1.5)
+    with pytest.raises(ValueError, match="contact.stiffness: must be >= 0"):
+        jp.PenaltyContact.create(jp.Plane.create(), stiffness=-1.0)
+    with pytest.raises(ValueError, match="contact.shape: expected a jaxpba.Plane or jaxpba.Sphere"):
+        jp.PenaltyContact.create("ground")
+    with pytest.raises(ValueError, match=r"colliders\[0\]: not a collider"):
+        jp.Scene.create(POS, colliders=["ground"])
+    with pytest.raises(ValueError, match="sphere.radius: must be finite and > 0"):
+        jp.Sphere.create([0, 0, 0], -1.0)
+    with pytest.deprecated_call():
+        with pytest.raises(ValueError, match="ground.mode: must be one of"):
+            jp.GroundPlane.create(mode="soft")
+    with pytest.deprecated_call():
+        with pytest.raises(ValueError, match="sphere.radius: must be > 0"):
+            jp.SphereCollider.create([0, 0, 0], -1.0)
     with pytest.raises(ValueError, match=r"anchors.index\[0\]: index 9 out of range"):
         jp.Scene.create(POS, effects=[jp.Anchors.create([9], [[0.0, 0, 0]])])
     with pytest.raises(ValueError, match=r"effects\[0\]: not an Effect"):

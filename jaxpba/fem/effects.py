@@ -19,6 +19,7 @@ from .. import struct, validate
 from ..effects import Effect
 from ..effects import Linearization as _Linearization
 from . import energy as _energy
+from . import kinematics as _kin
 from . import stiffness as _stiff
 from .materials import Material
 from .mesh import Mesh
@@ -115,6 +116,19 @@ class Elastic(Effect):
         ``projected=False``, then the exact per-element Hessians)."""
         return Linearization(K=self.stiffness(x), x=x)
 
+    def stability_terms(self, ctx):
+        """Host-side (k, 0): per-vertex Gershgorin bound of the small-strain stiffness rows
+        ``sum_e (lam + 2 mu) V_e |g_a| sum_b |g_b|`` [N/m] (for ``Scene.stable_dt``)."""
+        import numpy as np
+        mu, lam = (np.asarray(a, np.float64) for a in self.material.lame())
+        E = self.mesh.num_elements
+        mod = np.broadcast_to(lam + 2.0 * mu, (E,)) * np.asarray(self.mesh.volume, np.float64)
+        g = np.linalg.norm(np.asarray(_kin.shape_gradients(self.mesh.Dm_inv), np.float64), axis=-1)  # (E, d+1)
+        rows = mod[:, None] * g * g.sum(axis=1, keepdims=True)
+        k = np.zeros(self.mesh.num_vertices)
+        np.add.at(k, np.asarray(self.mesh.elements), rows)
+        return k, np.zeros_like(k)
+
     def validate(self, num_particles: int) -> None:
         if self.mesh.num_vertices != num_particles:
             raise ValueError(f"elastic.mesh: has {self.mesh.num_vertices} vertices but the scene has "
@@ -131,6 +145,9 @@ class RayleighDamping(Effect):
         stiffness when ``elastic.projected``, so the damping never adds energy).
       mass: (N,) lumped masses [kg] (``jaxpba.fem.lumped_mass``); M = diag(mass).
       alpha: mass-proportional coefficient [1/s]; beta: stiffness-proportional [s].
+      use_alpha, use_beta: static; False when that coefficient was a concrete 0 at create
+        time, and its term is not traced (``beta = 0``: the stiffness is never built).
+        Pass ``use_beta=True`` to ``create`` to fit a beta that starts at 0.
 
     ``linearize`` freezes K at x: ``df = -(alpha M + beta K) dv`` (the
     ``dK/dx v`` term is dropped, the usual choice, keeping the Newton matrix SPD).
@@ -140,28 +157,61 @@ class RayleighDamping(Effect):
     mass: jnp.ndarray
     alpha: jnp.ndarray
     beta: jnp.ndarray
+    use_alpha: bool = struct.static_field(default=True)
+    use_beta: bool = struct.static_field(default=True)
 
     label = "damping"
 
     @classmethod
-    def create(cls, elastic: Elastic, mass, alpha=0.0, beta=0.0) -> "RayleighDamping":
+    def create(cls, elastic: Elastic, mass, alpha=0.0, beta=0.0, *, use_alpha=None, use_beta=None) -> "RayleighDamping":
+        if not isinstance(elastic, Elastic):
+            raise ValueError(f"damping.elastic: expected a jaxpba.fem.Elastic, got {type(elastic).__name__}")
         validate.check_nonnegative("damping.alpha", alpha)
         validate.check_nonnegative("damping.beta", beta)
+        for name, a in (("damping.alpha", alpha), ("damping.beta", beta)):
+            if validate.shape_of(a) != ():
+                raise ValueError(f"{name}: must be a scalar, got shape {validate.shape_of(a)}")
         validate.check_shape("damping.mass", mass, (elastic.mesh.num_vertices,))
         validate.check_positive("damping.mass", mass)
-        return cls(elastic=elastic, mass=jnp.asarray(mass), alpha=jnp.asarray(alpha), beta=jnp.asarray(beta))
+        use_alpha = (not validate.is_zero(alpha)) if use_alpha is None else bool(use_alpha)
+        use_beta = (not validate.is_zero(beta)) if use_beta is None else bool(use_beta)
+        dt = elastic.mesh.rest.dtype
+        return cls(elastic=elastic, mass=jnp.asarray(mass, dt), alpha=jnp.asarray(alpha, dt),
+                   beta=jnp.asarray(beta, dt), use_alpha=use_alpha, use_beta=use_beta)
 
     def _Kv(self, x, w):
         d = self.elastic.mesh.dim
         return _pad(self.elastic.stiffness(x).matvec(w[:, :d]), x)
 
     def force(self, x, v, t=None, ctx=None):
-        a, b = self.alpha.astype(x.dtype), self.beta.astype(x.dtype)
-        return -(a * self.mass[:, None].astype(x.dtype) * v + b * self._Kv(x, v))
+        if not (self.use_alpha or self.use_beta):
+            return None
+        f = jnp.zeros_like(x)
+        if self.use_alpha:
+            f = f - self.alpha.astype(x.dtype) * self.mass[:, None].astype(x.dtype) * v
+        if self.use_beta:
+            f = f - self.beta.astype(x.dtype) * self._Kv(x, v)
+        return f
 
-    def linearize(self, x, v, t, ctx=None) -> Linearization:
-        return Linearization(K=self.elastic.stiffness(x), x=x, mass=self.mass, k_dx=0.0,
+    def linearize(self, x, v, t, ctx=None):
+        if not (self.use_alpha or self.use_beta):
+            return None
+        if not self.use_beta:
+            a = self.alpha.astype(x.dtype)
+            m = self.mass[:, None].astype(x.dtype)
+            return _Linearization(lambda dx, dv: -a * m * dv, lambda dt: jnp.broadcast_to(dt * a * m, x.shape))
+        return Linearization(K=self.elastic.stiffness(x), x=x, mass=self.mass if self.use_alpha else None, k_dx=0.0,
                              k_dv=self.beta.astype(x.dtype), m_dv=self.alpha.astype(x.dtype))
+
+    def stability_terms(self, ctx):
+        import numpy as np
+        N = self.mass.shape[0]
+        c = np.zeros(N)
+        if self.use_alpha:
+            c = c + float(np.asarray(self.alpha)) * np.asarray(self.mass, np.float64)
+        if self.use_beta:
+            c = c + float(np.asarray(self.beta)) * self.elastic.stability_terms(ctx)[0]
+        return np.zeros(N), c
 
     def validate(self, num_particles: int) -> None:
         if self.mass.shape != (num_particles,):

@@ -15,8 +15,17 @@ from . import kinematics
 __all__ = ["element_masses", "lumped_mass", "consistent_mass_matvec", "consistent_mass_scipy"]
 
 
+def _check_density(density, num_elements):
+    from .. import validate
+    sh = validate.shape_of(density)
+    if sh not in ((), (num_elements,)):
+        raise ValueError(f"density: expected shape () or ({num_elements},), got {sh}")
+    validate.check_positive("density", density)
+
+
 def element_masses(mesh, density):
-    """(E,) element masses rho_e V_e [kg]."""
+    """(E,) element masses rho_e V_e [kg]; ``density`` () or (E,) [kg/m^3], > 0."""
+    _check_density(density, mesh.num_elements)
     rho = jnp.broadcast_to(jnp.asarray(density, mesh.volume.dtype), mesh.volume.shape)
     return rho * mesh.volume
 

@@ -59,8 +59,8 @@ class Mesh:
           vertices: (N, d) rest positions [m], d = 2 or 3. (N, 3) with elements of 3
             vertices and all z equal is accepted as a 2D mesh (z dropped).
           elements: (E, d+1) integer vertex indices.
-          dtype: float dtype of the stored arrays (default: that of ``vertices`` if
-            floating, else the JAX default).
+          dtype: float dtype of the stored arrays (default: that of ``vertices`` if JAX
+            represents it as is, else JAX's default float; never a truncation warning).
           orient: reorder the vertices of negatively oriented elements instead of
             raising (useful for files with arbitrary orientation).
           check: run the host-side checks (indices in range, no repeated vertex in an
@@ -87,8 +87,7 @@ class Mesh:
         if T.shape[1] != d + 1:
             raise ValueError(f"elements: {d}D vertices need {d + 1} vertices per element, got {T.shape[1]}")
         T = validate.check_indices("elements", T, X.shape[0], distinct_rows=True)
-        if dtype is None:
-            dtype = X.dtype if np.issubdtype(np.dtype(X.dtype), np.floating) else jnp.zeros(()).dtype
+        dtype = validate.float_dtype(X, dtype)
         if not traced:
             validate.check_finite("vertices", X)
             Xn = np.asarray(X, np.float64)

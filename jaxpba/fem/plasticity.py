@@ -155,6 +155,32 @@ class PlasticScene:
                 effects[k] = e.replace(elastic=el)
         return self.scene.replace(effects=tuple(effects))
 
+    def preflight(self, state, dt, *, integrator=None, check: bool = False) -> None:
+        """Host-side checks before :func:`jaxpba.simulate` traces: ``state`` must be a
+        :class:`PlasticState` of this scene (per-element shapes, then the particle
+        scene's own checks on ``state.particles``)."""
+        if not isinstance(state, PlasticState):
+            raise ValueError(f"state: a {type(state).__name__} does not belong to a fem.PlasticScene; expected a "
+                             f"jaxpba.fem.PlasticState (build it with scene.initial_state())")
+        mesh = self.elastic.mesh
+        d, E = mesh.dim, mesh.num_elements
+        for name, want in (("Fp_inv", (E, d, d)), ("alpha", (E,))):
+            sh = validate.shape_of(getattr(state, name))
+            if sh != want:
+                raise ValueError(f"state.{name}: expected shape {want} for this mesh's {E} elements, got {sh}")
+        self.with_plastic_state(state.Fp_inv).preflight(state.particles, dt, integrator=integrator, check=check)
+
+    def stable_dt(self, integrator=None) -> float:
+        """The inner scene's stable step estimate [s] (see :meth:`jaxpba.Scene.stable_dt`)."""
+        return self.scene.stable_dt(integrator)
+
+    def energy_report(self, state: PlasticState):
+        """The inner scene's energy report with the elastic energy of ``Fe = F Fp^-1``,
+        plus ``plastic_strain`` (the mean accumulated plastic strain alpha)."""
+        d = self.with_plastic_state(state.Fp_inv).energy_report(state.particles)
+        d["plastic_strain"] = jnp.mean(state.alpha)
+        return d
+
     def step(self, state: PlasticState, dt, integrator=None) -> PlasticState:
         scene = self.with_plastic_state(state.Fp_inv)
         ps = scene.step(state.particles, dt, integrator)
