@@ -179,7 +179,8 @@ class LatticeSprings(Effect):
         return out.reshape(-1, 3)
 
     def force(self, x, v, t, ctx=None):
-        X, V = self._grid(x), self._grid(v)
+        X = self._grid(x)
+        V = self._grid(v) if any(self._damped(k) for k in range(len(self.offsets))) else None
         fams = []
         for k, off in enumerate(self.offsets):
             p, q = _slices(self.shape, off)

@@ -108,10 +108,67 @@ def test_lattice_springs_equal_graph_springs(dtype):
 
 
 def test_anchor_is_zero_length_spring():
-    a = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], k=4.0, c=0.5, dtype=jnp.float64)
+    a = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], ks=4.0, kd=0.5, dtype=jnp.float64)
     x = jnp.asarray([[0.0, 0, 0], [1.0, 2.0, 0.0]])
     v = jnp.asarray([[0.0, 0, 0], [0.0, 1.0, 0.0]])
     f = a.force(x, v, 0.0)
-    np.testing.assert_allclose(np.asarray(f[1]), [-4.0, -4.0 - 0.5, 0.0])
+    # the one spring law at rest 0: ks (a - x) + kd ((-v) . n) n, n = (a - x) / |a - x|
+    d = np.array([-1.0, -1.0, 0.0])
+    n = d / np.linalg.norm(d)
+    np.testing.assert_allclose(np.asarray(f[1]), 4.0 * d + 0.5 * np.dot(-np.array([0, 1.0, 0]), n) * n, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(f[1]), np.asarray(jp.springs.spring_law(
+        jnp.asarray(d), -v[1], 4.0, 0.5, 0.0)), rtol=1e-12)
     np.testing.assert_allclose(float(a.energy(x)), 0.5 * 4.0 * 2.0)
     np.testing.assert_allclose(np.asarray(-jax.grad(a.energy)(x)), np.asarray(a.force(x, jnp.zeros_like(x), 0.0)))
+    # linearisation equals the exact jvp (zero-length springs are never compressed)
+    dx = jnp.asarray(np.random.default_rng(0).normal(size=(2, 3)))
+    exact = jax.jvp(lambda xx, vv: a.force(xx, vv, 0.0), (x, v), (dx, dx))[1]
+    np.testing.assert_allclose(np.asarray(a.linearize(x, v, 0.0).jvp(dx, jnp.zeros_like(dx))),
+                               np.asarray(jax.jvp(lambda xx: a.force(xx, jnp.zeros_like(xx), 0.0), (x,), (dx,))[1]),
+                               rtol=1e-12, atol=1e-12)
+    assert exact.shape == (2, 3)
+    # deprecated k/c aliases
+    with pytest.deprecated_call():
+        old = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], k=4.0, c=0.5, dtype=jnp.float64)
+    np.testing.assert_array_equal(np.asarray(old.force(x, v, 0.0)), np.asarray(f))
+    with pytest.raises(ValueError, match="anchors.ks: give ks or its deprecated alias k"):
+        jp.Anchors.create([1], [[0.0, 1.0, 0.0]], ks=1.0, k=4.0)
+
+
+def _eqns(fn, *args):
+    return len(jax.make_jaxpr(fn)(*args).jaxpr.eqns)
+
+
+def test_zero_damping_is_not_traced():
+    """kd == 0 at create time: no damping term in the traced force (smaller jaxpr, and no
+    use of the velocities at all), for graph springs, lattice springs and anchors."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(9, 3)))
+    z = jnp.zeros_like(x)
+    pairs = [[0, 1], [1, 2], [3, 4]]
+    cases = [
+        (lambda kd: jp.Springs.create(pairs, positions=np.asarray(x), ks=2.0, kd=kd)),
+        (lambda kd: jp.LatticeSprings.create((3, 3), np.asarray(x), ks=2.0, kd=kd)),
+        (lambda kd: jp.Anchors.create([0, 4], np.zeros((2, 3)), ks=2.0, kd=kd)),
+    ]
+    for make in cases:
+        damped, undamped = make(0.5), make(0.0)
+        assert _eqns(lambda xx, vv: undamped.force(xx, vv, 0.0), x, z) < _eqns(lambda xx, vv: damped.force(xx, vv, 0.0), x, z)
+        jaxpr = jax.make_jaxpr(lambda vv: undamped.force(x, vv, 0.0))(z)
+        assert not any(jaxpr.jaxpr.invars[0] in e.invars for e in jaxpr.jaxpr.eqns)   # v unused
+        # same physics: the undamped force equals the damped one with v = 0
+        np.testing.assert_allclose(np.asarray(undamped.force(x, z, 0.0)), np.asarray(damped.force(x, z, 0.0)),
+                                   rtol=1e-12)
+    # a damping meant to be fitted from 0 can stay traced
+    assert jp.Springs.create(pairs, positions=np.asarray(x), kd=0.0, damped=True).damped
+
+
+def test_zero_drag_is_not_traced():
+    st = jp.Scene.create(POS3).initial_state()
+    plain = jp.Scene.create(POS3, effects=[jp.Gravity.create()])
+    dragged = jp.Scene.create(POS3, effects=[jp.Gravity.create(), jp.LinearDrag.create(0.0)])
+    live = jp.Scene.create(POS3, effects=[jp.Gravity.create(), jp.LinearDrag.create(0.3)])
+    step = lambda s, st: s.step(st, 1e-3)
+    assert _eqns(step, dragged, st) == _eqns(step, plain, st) < _eqns(step, live, st)
+
+
+POS3 = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1.0, 0.0]])
