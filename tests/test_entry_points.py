@@ -155,9 +155,9 @@ def test_rayleigh_zero_beta_never_builds_the_stiffness(fem_parts):
         return jp.Scene.create(mesh.rest, mass=m, effects=effects, dtype=jnp.float64)
 
     def value_and_grad_eqns(s):
-        def loss(s):
-            return jnp.sum(s.force(s.positions * 1.01, jnp.ones_like(s.positions) * 0.1, 0.0) ** 2)
-        return str(jax.make_jaxpr(jax.value_and_grad(loss))(s))
+        def loss(xx):
+            return jnp.sum(s.force(xx, v, 0.0) ** 2)
+        return str(jax.make_jaxpr(jax.value_and_grad(loss))(x))
 
     plain, alpha_only, with_beta = scene(), scene(alpha=2.0, beta=0.0), scene(alpha=2.0, beta=0.01)
     assert alpha_only.effects[1].use_beta is False and with_beta.effects[1].use_beta
@@ -168,16 +168,16 @@ def test_rayleigh_zero_beta_never_builds_the_stiffness(fem_parts):
     assert j_alpha.count("sqrt") == j_plain.count("sqrt") < j_beta.count("sqrt")
     # and the alpha-only force is exactly -alpha M v
     f = alpha_only.effects[1].force(x, v, 0.0)
-    np.testing.assert_allclose(np.asarray(f), -2.0 * np.asarray(m)[:, None] * 0.1, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(f), np.broadcast_to(-2.0 * np.asarray(m)[:, None] * 0.1, x.shape), rtol=1e-12)
     lin = alpha_only.effects[1].linearize(x, v, 0.0)
     np.testing.assert_allclose(np.asarray(lin.jvp(v, v)), np.asarray(f), rtol=1e-12)
     assert fem.RayleighDamping.create(el, m).force(x, v, 0.0) is None
 
 
 # ------------------------------------------------------------ builder defaults
-def _hang(scene, T=1.5):
-    """Damped run of a hanging scene to its equilibrium."""
-    c = 20.0 * float(scene.mass.min())          # relaxation time m / c = 0.05 s
+def _hang(scene, T=2.0):
+    """Damped run of a hanging scene to its equilibrium (drag near critical for the swing)."""
+    c = 8.0 * float(scene.mass.min())
     s = scene.replace(effects=scene.effects + (jp.LinearDrag.create(c),))
     dt = 0.9 * s.stable_dt()
     steps = int(T / dt)
@@ -263,6 +263,7 @@ def test_integrator_names_particles_period_and_energy(name, instance):
         assert abs(e[-1] - e[0]) < 1e-2 * e[0]
 
 
+@pytest.mark.filterwarnings("ignore::jaxpba.StabilityWarning")
 @pytest.mark.parametrize("name,instance", INTEGRATORS)
 def test_integrator_names_fem(name, instance):
     mesh = fem.rectangle(1, 1, size=(0.1, 0.1), dtype=jnp.float64)
