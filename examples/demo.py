@@ -38,7 +38,7 @@ SHARE = (0, 1, 2, 2)                         # lattice families -> groups
 
 def make_cloth(n, ks_groups):
     ks = [float(ks_groups[g]) for g in SHARE]
-    return jp.cloth(n, ks=ks, kd=0.05, pin="edge", dtype=np.float64)
+    return jp.cloth(n, ks=ks, kd=0.05, spacing=0.01, particle_mass=1.0, pin="edge", dtype=np.float64)
 
 
 def main(argv=None):

@@ -163,6 +163,12 @@ class PenaltyContact(Effect):
     def distance(self, p):
         return self.shape.distance(p)
 
+    @property
+    def collider(self):
+        """Deprecated alias (one release): the contact itself, which now holds the
+        material (``stiffness``, ``damping``, ``friction``) that ``collider`` held."""
+        return self
+
     def check(self, name: str = "contact") -> None:
         _check_shape_arg(name, self.shape)
 

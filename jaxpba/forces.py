@@ -126,6 +126,10 @@ class VelocityField(Effect):
         c = c[:, None] if c.ndim == 1 else c
         return c * (self.fn(x, t, self.params) - v)
 
+    def stability_terms(self, ctx):
+        N = ctx.mass.shape[0]
+        return np.zeros(N), np.broadcast_to(np.asarray(self.c, np.float64), (N,)).copy()
+
 
 @struct.dataclass
 class UserForce(Effect):

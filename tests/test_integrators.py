@@ -9,7 +9,7 @@ import jaxpba as jp
 
 def oscillator(k=1.0, m=1.0, c=0.0, x0=1.0):
     """One particle on a zero-length anchor spring: x'' = -(k/m) x - (c/m) x'."""
-    anchor = jp.Anchors.create([0], [[0.0, 0.0, 0.0]], k=k, c=c, dtype=jnp.float64)
+    anchor = jp.Anchors.create([0], [[0.0, 0.0, 0.0]], ks=k, kd=c, dtype=jnp.float64)
     return jp.Scene.create(np.array([[x0, 0.0, 0.0]]), mass=m, effects=[anchor], dtype=jnp.float64)
 
 
@@ -73,7 +73,7 @@ def test_implicit_euler_stable_on_stiff_spring():
 
 def test_implicit_euler_with_damping_and_cloth_converges():
     # the Newton solve reaches its residual tolerance on a damped cloth with large dt
-    scene = jp.cloth(6, ks=50.0, kd=0.5, dtype=jnp.float64)
+    scene = jp.cloth(6, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0, dtype=jnp.float64)
     st = scene.initial_state()
     integ = jp.ImplicitEuler(rtol=1e-10, newton_iters=20)
     s1 = scene.step(st, 1e-2, integ)
@@ -102,7 +102,7 @@ def test_springs_conserve_momentum():
 
 
 def test_verlet_and_rk4_energy_on_spring_chain():
-    scene = jp.chain(6, ks=50.0, gravity=None)
+    scene = jp.chain(6, ks=50.0, particle_mass=1.0, gravity=None)
     st = scene.initial_state(velocities=np.tile([0.0, 0.3, 0.0], (6, 1)))
     for name, tol in [("verlet", 1e-4), ("rk4", 1e-6)]:
         tr = jp.simulate(scene, st, 1e-3, 2000, integrator=name, save_every=100)

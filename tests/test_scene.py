@@ -184,13 +184,25 @@ def test_linear_drag_terminal_velocity_and_velocity_field():
     tr = jp.simulate(scene, scene.initial_state(), 1e-3, 5000, integrator="rk4")
     # v(t) = -(m g / c) (1 - exp(-c t / m)), t = 5 s
     np.testing.assert_allclose(float(tr.final.v[0, 1]), -m * 9.8 / c * (1 - np.exp(-c * 5.0 / m)), rtol=1e-10)
-    # drag toward a rotating field u = w x r: particle relaxes onto the field velocity
-    field = jp.VelocityField(c=jnp.asarray(50.0), params=jnp.asarray(1.5),
+    # drag toward a rotating field u = w x r: compare with an accurately integrated reference
+    from scipy.integrate import solve_ivp
+    c, w = 50.0, 1.5
+    field = jp.VelocityField(c=jnp.asarray(c), params=jnp.asarray(w),
                              fn=lambda x, t, w: w * jnp.stack([-x[:, 1], x[:, 0], 0 * x[:, 2]], -1))
     s2 = jp.Scene.create(np.array([[1.0, 0.0, 0.0]]), mass=1.0, effects=[field], dtype=jnp.float64)
     tr2 = jp.simulate(s2, s2.initial_state(), 1e-3, 3000, integrator="rk4")
+
+    def rhs(t, y):
+        x, v = y[:3], y[3:]
+        return np.concatenate([v, c * (w * np.array([-x[1], x[0], 0.0]) - v)])
+
+    ref = solve_ivp(rhs, (0.0, 3.0), np.array([1.0, 0, 0, 0, 0, 0]), rtol=1e-12, atol=1e-12, method="DOP853").y[:, -1]
+    np.testing.assert_allclose(np.asarray(tr2.final.x[0]), ref[:3], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(tr2.final.v[0]), ref[3:], rtol=0, atol=1e-9)
+    # and the lag behind the field is the physical one, not zero: |v - u| ~ w^2 r / c
     x, v = np.asarray(tr2.final.x[0]), np.asarray(tr2.final.v[0])
-    np.testing.assert_allclose(v, 1.5 * np.array([-x[1], x[0], 0.0]), atol=0.05)
+    lag = np.linalg.norm(v - w * np.array([-x[1], x[0], 0.0]))
+    assert 0.2 * w * w * np.linalg.norm(x[:2]) / c < lag < 5 * w * w * np.linalg.norm(x[:2]) / c
 
 
 def test_vmap_ensemble_equals_per_scene():
@@ -210,8 +222,14 @@ def test_scene_pytree_vmap_over_masses():
     scene = jp.Scene.create(POS, mass=1.0, effects=[jp.Springs.create([[0, 1], [1, 2]], positions=POS * 1.1, ks=5.0)],
                             dtype=jnp.float64)
     masses = jnp.stack([scene.mass * m for m in (1.0, 2.0)])
-    out = jax.vmap(lambda m: jp.simulate(scene.replace(mass=m), scene.initial_state(), 1e-3, 100).final.x)(masses)
-    assert out.shape == (2, 3, 3) and not np.allclose(out[0], out[1])
+    run = lambda m: jp.simulate(scene.replace(mass=m), scene.initial_state(), 1e-3, 100).final.x
+    out = jax.vmap(run)(masses)
+    assert out.shape == (2, 3, 3)
+    for b in range(2):      # each member is its own scene's run
+        np.testing.assert_allclose(np.asarray(out[b]), np.asarray(run(masses[b])), rtol=1e-12, atol=1e-15)
+    # and the heavier system moves less (same forces, twice the mass)
+    d = [float(jnp.abs(out[b] - scene.positions).max()) for b in range(2)]
+    assert d[1] < 0.75 * d[0]
 
 
 # ----------------------------------------------------------- passive particles

@@ -132,8 +132,8 @@ def main(argv):
     results = []
     for n in a.sizes:
         steps = a.steps or (5000 if n < 100 else 300)
-        lat = cloth(n, ks=KS, kd=KD, layout="lattice")
-        gra = cloth(n, ks=KS, kd=KD, layout="graph")
+        lat = cloth(n, ks=KS, kd=KD, spacing=0.01, particle_mass=1.0, layout="lattice")
+        gra = cloth(n, ks=KS, kd=KD, spacing=0.01, particle_mass=1.0, layout="graph")
         rec = {"n": n, "particles": n * n, "springs": lat.effects[0].num_springs, "steps": steps,
                "dtype": "float32", "integrator": "symplectic_euler"}
         checks = {}

@@ -37,9 +37,9 @@ def main(argv):
     ap.add_argument("--steps", type=int, default=1000)
     a = ap.parse_args(argv)
     B, steps = a.members, a.steps
-    base = cloth(a.n, ks=50.0, kd=0.5)
+    base = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     ks = 50.0 * (1.0 + 0.1 * np.arange(B) / B)
-    members = [cloth(a.n, ks=float(k), kd=0.5) for k in ks]
+    members = [cloth(a.n, ks=float(k), kd=0.5, spacing=0.01, particle_mass=1.0) for k in ks]
     scenes = ensemble.stack(members)
     states = jax.vmap(lambda s: s.initial_state())(scenes)
     rec = {"members": B, "n": a.n, "particles": a.n * a.n, "springs": base.effects[0].num_springs, "steps": steps,

@@ -49,7 +49,7 @@ def _memory_mb(fn, *args):
 def _plain_jax_loss(n, steps):
     """The peers' plain-JAX gather/scatter cloth (``shared/peers/bench_jax_grad.py``):
     loss = sum of final heights as a function of per-spring ks; arrays as arguments."""
-    g = cloth(n, ks=50.0, kd=0.5, layout="graph")
+    g = cloth(n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0, layout="graph")
     sp = g.effects[0]
     args = dict(i=sp.i, j=sp.j, rest=sp.rest, w=g.inv_mass, pos=g.positions)
 
@@ -65,7 +65,7 @@ def main(argv):
     ap.add_argument("--steps", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args(argv)
-    scene = cloth(a.n, ks=50.0, kd=0.5)
+    scene = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     lat = scene.effects[0]
     from ..lattice import family_shape
     ks0 = tuple(jnp.full(family_shape(lat.shape, o), 50.0, jnp.float32) for o in lat.offsets)

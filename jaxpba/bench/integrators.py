@@ -42,7 +42,7 @@ def damped_oscillator():
 
 
 def spring_chain():
-    scene = chain(8, ks=100.0, kd=0.0)
+    scene = chain(8, ks=100.0, kd=0.0, particle_mass=1.0)
     st = scene.initial_state()
     T = 1.0
     ref = simulate(scene, st, 1e-5, 100_000, integrator="rk4", save_every=100_000).final.x
