@@ -294,7 +294,8 @@ class Scene:
         ``c_i`` (spring/anchor ``kd``, drag, Rayleigh), and ``C`` the integrator's
         constant (:data:`STABILITY_LIMITS`: symplectic Euler 2, RK4 2.83, ...). inf for
         implicit integrators or a scene with nothing stiff. Effects without an estimate
-        (user forces) are not counted.
+        (user forces) are not counted, nor the penalty contact's Hunt-Crossley damping
+        (it grows with the penetration depth, unknown before the run).
         """
         integ = self.default_integrator if integrator is None else integrator
         C = stability_limit(integ)

@@ -19,7 +19,7 @@ KS = (20.0, 45.0, 80.0)
 
 
 def member(k):
-    return jp.cloth(4, ks=[k, 1.5 * k, 0.5 * k, 0.4 * k], kd=0.1, dtype=np.float64,
+    return jp.cloth(4, ks=[k, 1.5 * k, 0.5 * k, 0.4 * k], kd=0.1, spacing=0.01, particle_mass=1.0, dtype=np.float64,
                     extra_effects=[jp.LinearDrag.create(0.05)])
 
 

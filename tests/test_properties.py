@@ -51,7 +51,7 @@ def build(spec):
                jp.LinearDrag.create(spec["drag"], active=True),
                jp.Anchors.create([0], P[0], ks=spec["anchor_ks"], damped=False)]
     return jp.Scene.create(P, mass=spec["mass"], pinned=spec["pinned"], effects=effects,
-                           colliders=[jp.PenaltyContact.create(jp.Plane.create(offset=-2.0), stiffness=1e3)],
+                           colliders=[jp.PenaltyContact.create(jp.Plane.create(offset=-2.0), stiffness=1e3, damping=0.0)],
                            integrator=spec["integrator"], dtype=jnp.float64)
 
 
