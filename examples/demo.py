@@ -38,7 +38,7 @@ SHARE = (0, 1, 2, 2)                         # lattice families -> groups
 
 def make_cloth(n, ks_groups):
     ks = [float(ks_groups[g]) for g in SHARE]
-    return jp.cloth(n, ks=ks, kd=0.05, pin="edge", dtype=np.float64)
+    return jp.cloth(n, ks=ks, kd=0.05, spacing=0.01, particle_mass=1.0, pin="edge", dtype=np.float64)
 
 
 def main(argv=None):
@@ -64,7 +64,9 @@ def main(argv=None):
         {"ks": fit.param(lambda sc, st: sc.effects[0].ks, fit.positive(), share=SHARE)},
         loss=fit.positions(target), dt=dt, steps=steps, save_every=every, checkpoint=True)
     print(f"fitting {len(GROUPS)} spring constants from a guess 2.5x off (optax L-BFGS, {a.iterations} iterations)")
-    res = fit.fit(problem, optax.lbfgs(), a.iterations, print_every=max(1, a.iterations // 10))
+    res = fit.fit(problem, optax.lbfgs(), a.iterations, print_every=max(1, a.iterations // 10),
+                  param_rtol=1e-9)       # stop when an update no longer moves the constants
+    print(f"stopped after {res.iteration} iterations: {res.reason}")
 
     got = np.array([float(k) for k in res.values["ks"]])
     rel = np.abs(got - TRUE) / TRUE

@@ -26,7 +26,7 @@ import numpy as np
 from .. import simulate
 from ..builders import cloth
 from .cloth import plain_jax_rollout
-from .common import best_time, log, report
+from .common import best_time, log, report, write_outputs
 
 DT = 1e-4
 
@@ -49,7 +49,7 @@ def _memory_mb(fn, *args):
 def _plain_jax_loss(n, steps):
     """The peers' plain-JAX gather/scatter cloth (``shared/peers/bench_jax_grad.py``):
     loss = sum of final heights as a function of per-spring ks; arrays as arguments."""
-    g = cloth(n, ks=50.0, kd=0.5, layout="graph")
+    g = cloth(n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0, layout="graph")
     sp = g.effects[0]
     args = dict(i=sp.i, j=sp.j, rest=sp.rest, w=g.inv_mass, pos=g.positions)
 
@@ -64,8 +64,9 @@ def main(argv):
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--steps", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
-    scene = cloth(a.n, ks=50.0, kd=0.5)
+    scene = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     lat = scene.effects[0]
     from ..lattice import family_shape
     ks0 = tuple(jnp.full(family_shape(lat.shape, o), 50.0, jnp.float32) for o in lat.offsets)
@@ -114,5 +115,8 @@ def main(argv):
         if lo and hi and lo is not hi:
             summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint'}[ck]}"] = \
                 hi["fwd_bwd_peak_mb"] / lo["fwd_bwd_peak_mb"]
-    return report("grad", results, summary=summary,
-                  goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
+    doc = report("grad", results, summary=summary,
+                 goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
+    if a.out:
+        write_outputs("grad", doc, folder=a.out)
+    return doc
