@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import ensemble, simulate
 from ..builders import cloth
-from .common import best_time, log, report
+from .common import best_time, log, report, write_outputs
 
 DT = 1e-4
 WARP_CPU_LOOP_REFERENCE = 9.4e3   # scene-steps/s, shared/peers/README.md (16 x 16, 1 scene at a time)
@@ -35,13 +35,14 @@ def main(argv):
     ap.add_argument("--members", type=int, default=256)
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
     B, steps = a.members, a.steps
-    base = cloth(a.n, ks=50.0, kd=0.5)
+    base = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     ks = 50.0 * (1.0 + 0.1 * np.arange(B) / B)
-    members = [cloth(a.n, ks=float(k), kd=0.5) for k in ks]
+    members = [cloth(a.n, ks=float(k), kd=0.5, spacing=0.01, particle_mass=1.0) for k in ks]
     scenes = ensemble.stack(members)
-    states = jax.vmap(lambda s: s.initial_state())(scenes)
+    states = ensemble.vmap(lambda s: s.initial_state())(scenes)
     rec = {"members": B, "n": a.n, "particles": a.n * a.n, "springs": base.effects[0].num_springs, "steps": steps,
            "dtype": "float32", "integrator": "symplectic_euler"}
 
@@ -71,10 +72,14 @@ def main(argv):
     rec["max_abs_diff_ensemble_vs_loop_m"] = float(np.max(np.abs(out["ensemble"] - loop)))
     rec["max_abs_diff_vmap_vs_loop_m"] = float(np.max(np.abs(out["ensemble_vmap"] - loop)))
     rec["ratio_ensemble_vs_loop"] = rec["ensemble_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
+    rec["layout_auto"] = ensemble.simulate(scenes, states, DT, 1).layout
     rec["ratio_vmap_vs_loop"] = rec["ensemble_vmap_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
     rec["warp_cpu_loop_reference_scene_steps_per_s"] = WARP_CPU_LOOP_REFERENCE
     rec["ratio_ensemble_vs_warp_reference"] = rec["ensemble_scene_steps_per_s"] / WARP_CPU_LOOP_REFERENCE
     log(f"  ensemble {rec['ensemble_scene_steps_per_s']:.0f}, vmap {rec['ensemble_vmap_scene_steps_per_s']:.0f}, "
         f"loop {rec['loop_scene_steps_per_s']:.0f} scene-steps/s")
-    return report("ensemble", [rec], goals={"ratio_ensemble_vs_loop": ">= 2",
-                                            "ratio_ensemble_vs_warp_reference": ">= 10"})
+    doc = report("ensemble", [rec], goals={"ratio_ensemble_vs_loop": ">= 2",
+                                           "ratio_ensemble_vs_warp_reference": ">= 10"})
+    if a.out:
+        write_outputs("ensemble", doc, folder=a.out)
+    return doc

@@ -55,17 +55,16 @@ def _runner(scene, steps, dt, rtol=1e-6):
     def run(scene, x, v):
         def body(c, _):
             x, v, t = c
-            x1, v1, info = fem.implicit_euler_step(scene, x, v, t, dt, rtol=rtol, cg_tol=1e-4, newton_iters=12,
-                                                   cg_maxiter=500)
+            x1, v1, info = fem.implicit_euler_step(scene, x, v, t, dt, rtol=rtol, newton_iters=30, cg_maxiter=500)
             for col in scene.colliders:
                 x1, v1 = project_contacts(col, x1, v1, scene.free)
-            return (x1, v1, t + dt), (info["newton"], info["cg"], info["residual"])
+            return (x1, v1, t + dt), (info.iterations, info.cg_iterations, info.residual)
         (x, v, _), (nw, ncg, res) = jax.lax.scan(body, (x, v, jnp.zeros((), x.dtype)), None, length=steps)
         return x, v, nw, ncg, res
     return jax.jit(run)
 
 
-def bench_step(sizes, steps):
+def bench_step(sizes, steps, baseline=True):
     import jaxpba as jp
     dt = 1.0 / 60.0
     out = []
@@ -82,7 +81,8 @@ def bench_step(sizes, steps):
         rec = {"case": "falling_box", "n": n, "tets": mesh.num_elements, "vertices": mesh.num_vertices,
                "steps": steps, "ms_per_step": 1e3 * best / steps, "ms_per_newton": 1e3 * best / max(nw.sum(), 1),
                "newton_per_step": float(nw.mean()), "cg_per_newton": float(ncg.sum() / max(nw.sum(), 1)),
-               "max_rel_residual": float(res.max()), "compile_s": comp, "peak_rss_mb": peak_rss_mb(),
+               "max_rel_residual": float(res.max()),
+               "cg_per_step": float(ncg.mean()), "compile_s": comp, "peak_rss_mb": peak_rss_mb(),
                "min_y": float(np.asarray(x)[:, 1].min())}
         log(f"fem: box n={n} ({mesh.num_elements} tets): {rec['ms_per_step']:.1f} ms/step, "
             f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
@@ -91,18 +91,35 @@ def bench_step(sizes, steps):
     # baseline: the core's generic ImplicitEuler (force_jvp rebuilds the projected stiffness in
     # every CG product) against FEMImplicitEuler, same scene, through jaxpba.simulate
     import jaxpba.fem as fem
-    for n in sorted({sizes[0]} | ({12} if 12 in sizes else set())):
+    for n in ([sizes[0]] if baseline else []):
         mesh, scene = _box_scene(n, np.float64)
         s0 = scene.initial_state()
         k = 3 if n == sizes[0] else 1
-        for name, integ in (("fem_implicit_euler", fem.FEMImplicitEuler(rtol=1e-6, cg_tol=1e-4)),
-                            ("core_implicit_euler", jp.ImplicitEuler(rtol=1e-6, cg_tol=1e-4))):
+        for name, integ in (("implicit_euler_simulate", jp.ImplicitEuler(rtol=1e-6)),):
             f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
             comp, best, _ = _compile_then_time(f, scene, s0)
             out.append({"case": "integrator_baseline", "integrator": name, "n": n, "tets": mesh.num_elements,
                         "steps": k, "ms_per_step": 1e3 * best / k})
             log(f"fem: baseline {name} at {mesh.num_elements} tets: {1e3 * best / k:.1f} ms/step")
     return out
+
+
+def bench_stiff_cloth(n=32, steps=20, dt=1e-2, ks=1e8):
+    """Stiff cloth (ks = 1e8, dt = 1e-2, float64) under implicit Euler through simulate:
+    ms per step and the solver statistics (every step must converge)."""
+    import jaxpba as jp
+    scene = jp.cloth(n, ks=ks, dtype=np.float64)
+    integ = jp.ImplicitEuler()
+    f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, steps, integrator=integ, save_every=steps).stats)
+    s0 = scene.initial_state()
+    comp, best, st = _compile_then_time(f, scene, s0)
+    rec = {"case": "stiff_cloth", "n": n, "ks": ks, "dt": dt, "steps": steps, "ms_per_step": 1e3 * best / steps,
+           "newton_per_step": int(st.total_newton) / steps, "cg_per_step": int(st.total_cg) / steps,
+           "unconverged_steps": int(st.num_unconverged), "max_rel_residual": float(st.max_residual),
+           "compile_s": comp}
+    log(f"fem: stiff cloth {n}x{n} ks={ks:g}: {rec['ms_per_step']:.1f} ms/step, {rec['newton_per_step']:.1f} Newton/step, "
+        f"{rec['cg_per_step']:.0f} CG/step, unconverged {rec['unconverged_steps']}")
+    return [rec]
 
 
 def _beam_scene(n, dtype):
@@ -180,6 +197,11 @@ def _write(results):
         if r["case"] == "falling_box":
             L.append(f"| {r['tets']} | {r['ms_per_step']:.1f} | {r['ms_per_newton']:.1f} | {r['newton_per_step']:.2f} | "
                      f"{r['cg_per_newton']:.0f} | {r['peak_rss_mb']:.0f} |")
+    L += ["", "| stiff cloth | ms/step | Newton/step | CG/step | unconverged |", "|---|---|---|---|---|"]
+    for r in results:
+        if r["case"] == "stiff_cloth":
+            L.append(f"| {r['n']}x{r['n']} ks={r['ks']:g} | {r['ms_per_step']:.1f} | {r['newton_per_step']:.1f} | "
+                     f"{r['cg_per_step']:.0f} | {r['unconverged_steps']} |")
     L += ["", "| baseline | tets | ms/step |", "|---|---|---|"]
     for r in results:
         if r["case"] == "integrator_baseline":
@@ -229,9 +251,12 @@ def main(argv):
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--quick", action="store_true", help="smaller work-precision sweeps")
     ap.add_argument("--skip-wp", action="store_true", help="skip the work-precision sweep")
+    ap.add_argument("--skip-cloth", action="store_true", help="skip the stiff-cloth case")
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     results = bench_step([int(s) for s in a.sizes.split(",")], a.steps)
+    if not a.skip_cloth:
+        results += bench_stiff_cloth()
     if not a.skip_wp:
         results += bench_work_precision(a.quick)
     files = _write(results)
