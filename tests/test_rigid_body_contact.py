@@ -218,7 +218,7 @@ def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
     # the cloth pushes the box down, and the total momentum changes by the gravity
     # impulse only (the coupling's impulses are equal and opposite)
     n, h = 6, 0.05
-    cloth = jaxpba.cloth(n, spacing=h, ks=20.0, kd=0.05, mass=0.01, pin="none", dtype=np.float64)
+    cloth = jaxpba.cloth(n, spacing=h, ks=20.0, kd=0.05, particle_mass=0.01, pin="none", dtype=np.float64)
     box = rb.box((CUBE,) * 3, mass=1.0)
     rigid = rb.RigidScene.create([box], effects=[rb.Gravity.create()], integrator="symplectic_euler")
     touch = rb.ParticleBodyContact.create([box], radius=0.005, stiffness=500.0, damping=2.0, friction=0.3)
