@@ -85,6 +85,8 @@ def test_sweep_finds_all_pairs_and_reports_overflow():
     short = sweep(lo, hi, capacity=256, window=2)                     # too short a window: counted
     got2 = {(int(i), int(j)) for i, j, v in zip(short.i, short.j, short.valid) if v}
     assert got2 < want and int(short.overflow) > 0
+    two = sweep(lo[:2], lo[:2] + 3.5, capacity=4, window=16)          # overlapping, all pairs tested: no overflow
+    assert int(two.count) == 1 and int(two.overflow) == 0
 
 
 # ---------------------------------------------------------- the impulse solver

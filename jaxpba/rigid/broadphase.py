@@ -72,9 +72,10 @@ def sweep_pairs(lo, hi, *, capacity: int, window: int) -> Pairs:
     i = jnp.broadcast_to(order[:, None], (B, W))
     j = order[posc]
     ov = inb & jnp.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=-1)
-    # a body whose last tested successor still starts inside it may overlap later ones
-    last = jnp.arange(B) + W
-    missed = (last < B) & (slo[jnp.minimum(last, B - 1)] <= shi)
+    # a body whose first untested successor (sorted position k + W + 1) starts inside it
+    # may overlap that one (and later ones): counted as possibly missed
+    nxt = jnp.arange(B) + W + 1
+    missed = (nxt < B) & (slo[jnp.minimum(nxt, B - 1)] <= shi)
     flat = ov.reshape(-1)
     count = jnp.sum(flat).astype(jnp.int32)
     k = _first(flat, capacity)
