@@ -20,6 +20,8 @@ pins), so no effect needs flags or keyword plumbing:
   it in every CG product.
 * ``update_attrs(attrs, dt) -> attrs``: per-particle attributes after a step (default:
   unchanged).
+* ``feasible_step(x, dx, ctx) -> ()`` or ``None``: the largest fraction of a Newton step
+  that keeps the energy defined (log J models), for implicit Euler's feasibility filter.
 * ``validate(num_particles)``: host-side checks against the scene, when it is built.
 
 A scene's traced step is the sum of its effects' forces and nothing else.
@@ -63,6 +65,11 @@ class Linearization:
 
     def diagonal(self, dt):
         return None if self._diagonal is None else self._diagonal(dt)
+
+    def block_diagonal(self, dt):
+        """(N, 3, 3) per-particle blocks of ``-(dt^2 df/dx + dt df/dv)``, or None (then
+        block Jacobi uses :meth:`diagonal`)."""
+        return None
 
 
 class SumLinearization(Linearization):
@@ -117,6 +124,11 @@ class Effect:
     def update_attrs(self, attrs, dt):
         """Per-particle attributes after a step of size dt (default: unchanged)."""
         return attrs
+
+    def feasible_step(self, x, dx, ctx: Optional[Context] = None):
+        """() largest fraction in (0, 1] of the step ``dx`` that keeps the effect's energy
+        defined (e.g. every element's J > 0), or None when every step is feasible."""
+        return None
 
     def validate(self, num_particles: int) -> None:
         """Host-side checks against the scene (called once when the scene is built)."""

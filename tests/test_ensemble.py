@@ -58,7 +58,7 @@ def test_vmap_fallback_for_graph_springs_and_contact():
     X = ensemble.vmap(lambda s: s.initial_state())(S)
     assert not ensemble.batch_last_supported(S, X)
     layout, why = ensemble.layout_for(S, X)
-    assert layout == "vmap" and "hard colliders (GroundPlane)" in why
+    assert layout == "vmap" and "hard colliders (HardContact)" in why
     with pytest.warns(ensemble.LayoutFallbackWarning, match="hard colliders"):
         tr = ensemble.simulate(S, X, 1e-3, 30, save_every=10, save=lambda s: s.x[:, 1])
     assert tr.layout == "vmap" and tr.layout_reason == why

@@ -134,9 +134,9 @@ def test_gradients_through_contact_match_finite_differences(mode):
 
 @pytest.fixture(scope="module")
 def long_chain():
-    true = jp.chain(4, ks=80.0, kd=0.1, dtype=np.float64)
+    true = jp.chain(4, ks=80.0, kd=0.1, particle_mass=1.0, dtype=np.float64)
     target = jp.simulate(true, true.initial_state(), 1e-3, 10_000, save_every=100)
-    guess = jp.chain(4, ks=200.0, kd=0.1, dtype=np.float64)
+    guess = jp.chain(4, ks=200.0, kd=0.1, particle_mass=1.0, dtype=np.float64)
     return guess, target
 
 

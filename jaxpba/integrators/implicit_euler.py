@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import newton as _newton
+from ..effects import Effect
 from .base import Integrator
 
 __all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi"]
@@ -70,8 +71,7 @@ def block_jacobi(lin, dt, base):
     ``base``: (N, 3) the inertia diagonal. Returns (precond, blocks)."""
     B = jax.vmap(jnp.diag)(base)
     for p in getattr(lin, "parts", (lin,)):
-        bd = getattr(p, "block_diagonal", None)
-        blk = bd(dt) if bd is not None else None
+        blk = p.block_diagonal(dt)
         if blk is None:
             dg = p.diagonal(dt)
             if dg is None:
@@ -83,22 +83,23 @@ def block_jacobi(lin, dt, base):
 
 
 def _step_bound(system, ctx):
-    fns = [getattr(e, "feasible_step", None) for e in getattr(system, "effects", ())]
-    fns = [f for f in fns if f is not None]
-    if not fns:
+    effects = [e for e in system.effects if type(e).feasible_step is not Effect.feasible_step]
+    if not effects:
         return None
 
     def bound(x, dx):
         a = jnp.ones((), x.dtype)
-        for f in fns:
-            a = jnp.minimum(a, f(x, dx, ctx))
+        for e in effects:
+            f = e.feasible_step(x, dx, ctx)
+            if f is not None:
+                a = jnp.minimum(a, f)
         return a
     return bound
 
 
 def _has_full_energy(system, x, v, t, ctx):
     """True if every effect that applies a force has a potential (static, at trace time)."""
-    for e in getattr(system, "effects", ()):
+    for e in system.effects:
         if e.force(x, v, t, ctx) is not None and e.energy(x, ctx) is None:
             return False
     return True
@@ -109,7 +110,7 @@ def _dissipation(system, x0, t1, dt, ctx, free):
     linearisation at (x0, v = 0): ``Phi(x) = -f0 . u - u . (df/dv) u / (2 dt)`` with
     ``u = x - x0``; its gradient is minus the linearised force (exact for linear damping:
     alpha M, drag, beta K at the step's start). None if every force has an energy."""
-    effects = [e for e in getattr(system, "effects", ())
+    effects = [e for e in system.effects
                if e.force(x0, x0, t1, ctx) is not None and e.energy(x0, ctx) is None]
     if not effects:
         return None
@@ -127,11 +128,15 @@ def _dissipation(system, x0, t1, dt, ctx, free):
 def _force_scale(system, x, v, t, ctx, free):
     """Largest single-effect force norm [N] on the free particles at (x, v, t)."""
     out = jnp.zeros((), x.dtype)
-    for e in getattr(system, "effects", ()):
+    for e in system.effects:
         f = e.force(x, v, t, ctx)
         if f is not None:
             out = jnp.maximum(out, jnp.sqrt(jnp.sum((free * f.astype(x.dtype)) ** 2)))
     return out
+
+
+#: the relative tolerance never goes below this many machine epsilons of the state dtype
+RTOL_FLOOR_EPS = 500.0
 
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
@@ -145,6 +150,9 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     """
     t1 = t + dt
     dtype = x0.dtype
+    # the stopping rule never asks for less than the dtype can resolve: float32 stalls
+    # near 1e-5 of the force scale, so its floor is 500 eps (6e-5); float64 keeps rtol
+    rtol = max(float(rtol), RTOL_FLOOR_EPS * float(jnp.finfo(dtype).eps))
     h2 = dt * dt
     M = system.mass[:, None].astype(dtype)
     free = system.free[:, None].astype(dtype)
@@ -193,10 +201,8 @@ class _Scaled:
 class _ScaledPart:
     def __init__(self, p, free, h2):
         self.p, self.free, self.h2 = p, free, h2
-        bd = getattr(p, "block_diagonal", None)
-        self.block_diagonal = None if bd is None else self._blocks
 
-    def _blocks(self, dt):
+    def block_diagonal(self, dt):
         b = self.p.block_diagonal(dt)
         return None if b is None else b * (self.free[:, :, None] / self.h2)
 
@@ -213,7 +219,8 @@ class ImplicitEuler(Integrator):
       newton_iters: maximal Newton iterations per step (>= 1; a converged step stops early,
         so a generous cap costs nothing where it is not needed: stiff cloth takes ~70 from rest).
       rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the largest
-        single-effect force at the predictor).
+        single-effect force at the predictor); rtol is raised to ``500 eps`` of the state
+        dtype where it asks for more (6e-5 in float32).
       cg_tol: tightest relative CG tolerance (the forcing term is looser early on);
       cg_maxiter: CG iteration cap per Newton iteration (>= 1).
       line_search: backtracking halvings at most (>= 0).
