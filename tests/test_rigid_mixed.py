@@ -28,3 +28,34 @@ def test_mixed_scene_conserves_momentum_and_bounds_energy():
     P, E = run(scene, s0).frames
     np.testing.assert_allclose(P, np.broadcast_to(P[0], P.shape), atol=1e-12)  # exact: equal, opposite impulses
     assert np.abs(np.asarray(E) - float(E[0])).max() / float(E[0]) < 0.02       # symplectic: bounded
+
+
+def test_coupling_force_and_torque_match_the_spring_law():
+    """One particle tied to a point on a rotated, spinning box: the coupling's particle force
+    is the damped spring law by hand, the body feels the opposite force and its torque
+    r x f about the centre of mass (r the attachment lever in the world frame)."""
+    xp = np.array([[0.7, 0.4, -0.2]])
+    vp = np.array([[0.3, -0.1, 0.2]])
+    particles = jaxpba.Scene.create(xp, mass=0.5, dtype=np.float64)
+    bodies = rb.RigidScene.create([rb.box((0.2, 0.4, 0.6), mass=2.0)], dtype=np.float64)
+    point = np.array([[0.1, 0.2, -0.3]])
+    ks, kd, rest = 40.0, 0.7, 0.25
+    couple = rb.CouplingSprings.create(particle=(0,), body=(0,), point=point, ks=[ks], kd=[kd], rest=[rest])
+    scene = rb.MixedScene.create(particles, bodies, [couple])
+    ang = 0.6
+    q = np.array([[np.cos(ang / 2), 0.0, np.sin(ang / 2), 0.0]])       # rotation about y
+    xb, vb, wb = np.array([[0.1, 0.0, 0.2]]), np.array([[0.0, 0.5, 0.0]]), np.array([[0.4, -1.0, 2.0]])
+    s = scene.initial_state(particles.initial_state(vp), bodies.initial_state(x=xb, q=q, v=vb, omega=wb))
+    fp, fb, tb = (np.asarray(a) for a in scene.coupling_forces(s))
+
+    c, sn = np.cos(ang), np.sin(ang)
+    R = np.array([[c, 0.0, sn], [0.0, 1.0, 0.0], [-sn, 0.0, c]])
+    r = R @ point[0]
+    attach, v_attach = xb[0] + r, vb[0] + np.cross(wb[0], r)
+    d = attach - xp[0]                                  # from the particle (p) to the body point (q)
+    l = np.linalg.norm(d)
+    n = d / l
+    f_particle = (ks * (l / rest - 1.0) + kd * np.dot(v_attach - vp[0], n) / rest) * n
+    np.testing.assert_allclose(fp[0], f_particle, rtol=1e-12)
+    np.testing.assert_allclose(fb[0], -f_particle, rtol=1e-12)
+    np.testing.assert_allclose(tb[0], np.cross(r, -f_particle), rtol=1e-12, atol=1e-14)
