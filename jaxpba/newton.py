@@ -15,8 +15,11 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
 * a backtracking line search on ``energy`` (Armijo) never accepts a step that raises
   it; where the energy cannot decide (its change is below round-off, or there is no
   energy because forces are not conservative) a step is accepted only if it lowers the
-  residual ``|g|`` and does not raise the energy beyond round-off; if no trial step passes,
-  the iteration stops (reported as not converged) instead of taking a bad step;
+  residual ``|g|`` and does not raise the energy beyond round-off; if no trial step passes
+  on the energy, a second search accepts the first step that lowers ``|g|`` (the energy
+  of damped systems is a frozen-direction approximation that can disagree with the
+  residual near the solution); if none passes either, the iteration stops (reported as
+  not converged) instead of taking a bad step;
 * it stops when ``|g| <= rtol * scale + atol`` (``scale``: a force scale of the problem
   in newtons, e.g. the applied load, so float32 and float64 can both meet it).
 
@@ -146,6 +149,23 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
 
         init = (a0, zero, jnp.asarray(False), x, g, gn, e)
         _, _, ok, xn, gnew, gnn, en = lax.while_loop(ls_cond, ls_body, init)
+        if energy is not None:
+            # the energy could not decide (an inexact merit: damping potentials frozen at the
+            # step's start disagree with the residual near the solution): fall back to the
+            # residual merit, still never accepting a step that raises |g|
+            def resid_body(s):
+                a, k, okr, xr, gr, grn, er = s
+                xt = x + a * dx
+                gt = gradient(xt)
+                gtn = _norm(gt)
+                okt = jnp.isfinite(gtn) & (gtn <= (1.0 - armijo * a) * gn)
+                return (jnp.where(okt, a, 0.5 * a), k + 1, okt, jnp.where(okt, xt, xr), jnp.where(okt, gt, gr),
+                        jnp.where(okt, gtn, grn), jnp.where(okt, merit(xt), er))
+
+            def fallback(_):
+                return lax.while_loop(ls_cond, resid_body, (a0, zero, jnp.asarray(False), x, g, gn, e))
+
+            _, _, ok, xn, gnew, gnn, en = lax.cond(ok, lambda _: (a0, zero, ok, xn, gnew, gnn, en), fallback, None)
         return xn, gnew, gnn, en, it + 1, ncg + cginfo.iterations, ~ok
 
     carry = (x0, g0, n0, e0, zero, zero, jnp.asarray(False))

@@ -106,17 +106,20 @@ def _has_full_energy(system, x, v, t, ctx):
 
 
 def _dissipation(system, x0, t1, dt, ctx, free):
-    """Potential of the forces without an energy (damping, drag, user forces), from their
-    linearisation at (x0, v = 0): ``Phi(x) = -f0 . u - u . (df/dv) u / (2 dt)`` with
-    ``u = x - x0``; its gradient is minus the linearised force (exact for linear damping:
-    alpha M, drag, beta K at the step's start). None if every force has an energy."""
-    effects = [e for e in system.effects
-               if e.force(x0, x0, t1, ctx) is not None and e.energy(x0, ctx) is None]
-    if not effects:
-        return None
+    """Potential of the velocity-dependent and energy-less forces, from their linearisation
+    at (x0, v = 0): ``Phi(x) = -f0 . u - u . (df/dv) u / (2 dt)`` with ``u = x - x0``, where
+    ``f0`` is the force at rest of the effects without an energy (drag toward a wind, user
+    forces) and ``df/dv`` is every effect's damping (spring ``kd``, Rayleigh, drag, contact
+    damping). Its gradient is minus the linearised non-conservative force (exact for linear
+    damping; the damping directions are frozen at the step's start). None if no effect has
+    a velocity dependence or lacks an energy."""
     z = jnp.zeros_like(x0)
-    f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in effects), z)
-    lins = [e.linearize(x0, z, t1, ctx) for e in effects]
+    forcing = [e for e in system.effects if e.force(x0, z, t1, ctx) is not None]
+    if not forcing:
+        return None
+    no_energy = [e for e in forcing if e.energy(x0, ctx) is None]
+    f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in no_energy), z)
+    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing) if lin is not None]
 
     def phi(x):
         u = free * (x - x0)
