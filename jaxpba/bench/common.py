@@ -15,7 +15,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import jax
 
 __all__ = ["log", "best_time", "environment", "report", "out_dir", "peak_rss_mb", "dumps", "write_json",
-           "markdown_table", "write_table", "save_figure", "write_outputs"]
+           "markdown_table", "write_markdown", "write_table", "subplots", "loglog_rows", "save_figure", "write_outputs"]
 
 
 def log(*args) -> None:
@@ -114,6 +114,13 @@ def _cell(v) -> str:
     return f"{x:.4g}"
 
 
+def write_markdown(name: str, lines: Sequence[str], folder: Optional[Path] = None) -> Path:
+    """``<out_dir>/<name>.md`` from text lines (a benchmark's hand-laid-out tables)."""
+    p = _folder(folder) / f"{name}.md"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
 def markdown_table(rows: Sequence[Dict[str, Any]], columns: Optional[Sequence[str]] = None) -> str:
     """A GitHub markdown table of ``rows`` (dicts) over ``columns`` (default: keys of all
     rows, in first-seen order); numbers to 4 significant digits, missing cells blank."""
@@ -136,8 +143,47 @@ def write_table(name: str, rows, columns=None, *, title: Optional[str] = None, f
     return p
 
 
-def save_figure(fig, name: str, *, dpi: int = 90, folder: Optional[Path] = None) -> Path:
-    """Save a matplotlib figure as ``<out_dir>/<name>.png`` and close it."""
+def subplots(ncols: int, *, width: float = 5.0, height: float = 4.0):
+    """``(fig, axes)`` (axes a list of ``ncols``) on matplotlib's Agg backend, or ``(None, [])``
+    with one log line when matplotlib is not installed (``pip install 'jaxpba[viz]'``)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        log("matplotlib missing: no PNG (pip install 'jaxpba[viz]')")
+        return None, []
+    fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
+    return fig, list(axes[0])
+
+
+def loglog_rows(ax, rows: Sequence[Dict[str, Any]], x: str, y: str, *, label: Optional[str] = None,
+                style: str = "o-", floor: float = 1e-16, annotate: Optional[str] = None) -> None:
+    """Plot ``rows[i][y]`` against ``rows[i][x]`` on log-log axes, skipping rows whose y is
+    None or not finite and flooring y at ``floor`` (an exact answer still shows); nothing is
+    drawn for no rows. ``annotate``: a key whose value labels each point."""
+    import math
+    rs = [r for r in rows if r.get(y) is not None and math.isfinite(float(r[y]))]
+    if not rs:
+        return
+    xs, ys = [r[x] for r in rs], [max(float(r[y]), floor) for r in rs]
+    ax.loglog(xs, ys, style, label=label)
+    if annotate:
+        for r, xv, yv in zip(rs, xs, ys):
+            ax.annotate(f"{r[annotate]}", (xv, yv))
+
+
+def save_figure(fig, name: str, *, dpi: int = 90, folder: Optional[Path] = None, title: Optional[str] = None,
+                legend: bool = True) -> Path:
+    """Finish a matplotlib figure (log grids, legends where an axis has labelled lines, an
+    optional suptitle, tight layout), save it as ``<out_dir>/<name>.png`` and close it."""
+    for ax in fig.axes:
+        ax.grid(True, which="both", alpha=0.3)
+        if legend and ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
     p = _folder(folder) / (name if Path(name).suffix else f"{name}.png")
     fig.savefig(p, dpi=dpi)
     try:

@@ -16,14 +16,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .common import best_time, log, out_dir, peak_rss_mb, report
+from .common import best_time, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 
 def _compile_then_time(fn, *args):
@@ -189,8 +188,7 @@ def bench_work_precision(quick):
 
 def _write(results):
     od = out_dir()
-    files = [od / "fem.json", od / "fem.md"]
-    files[0].write_text(json.dumps(results, indent=1, default=float))
+    files = [write_json("fem", results, od)]
     L = ["# FEM benchmarks", "", "## Implicit step, falling soft box (float64, dt = 1/60 s, Newton rel. residual 1e-6)", "",
          "| tets | ms/step | ms/Newton | Newton/step | CG/Newton | peak RSS [MB] |", "|---|---|---|---|---|---|"]
     for r in results:
@@ -212,36 +210,24 @@ def _write(results):
         if r["case"].startswith("work_precision"):
             L.append(f"| {r['case'][15:]} | {r['method']} | {r['tets']} | {r['dt']:.1e} | {r['error_m']:.2e} | "
                      f"{r['rel_error']:.2e} | {1e3 * r['wall_s']:.0f} |")
-    files[1].write_text("\n".join(L) + "\n")
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    files.append(write_markdown("fem", L, od))
+    fig, ax = subplots(3, width=14 / 3)
+    if fig is not None:
         box = [r for r in results if r["case"] == "falling_box"]
-        ax[0].loglog([r["tets"] for r in box], [r["ms_per_step"] for r in box], "o-", label="ms / step")
-        ax[0].loglog([r["tets"] for r in box], [r["ms_per_newton"] for r in box], "s-", label="ms / Newton it.")
+        loglog_rows(ax[0], box, "tets", "ms_per_step", label="ms / step")
+        loglog_rows(ax[0], box, "tets", "ms_per_newton", label="ms / Newton it.", style="s-")
         t = np.array([r["tets"] for r in box], float)
         if len(t):
             ax[0].loglog(t, box[0]["ms_per_step"] * t / t[0], "k:", label="linear")
-        ax[0].set_xlabel("tetrahedra"); ax[0].set_ylabel("ms"); ax[0].legend(); ax[0].set_title("implicit step")
+        ax[0].set_xlabel("tetrahedra"); ax[0].set_ylabel("ms"); ax[0].set_title("implicit step")
         for m in ("fem_implicit_euler", "symplectic_euler"):
-            rs = [r for r in results if r["case"] == "work_precision_dt" and r["method"] == m and np.isfinite(r["error_m"])]
-            ax[1].loglog([r["wall_s"] for r in rs], [max(r["error_m"], 1e-16) for r in rs], "o-", label=m)
-        ax[1].set_xlabel("wall [s]"); ax[1].set_ylabel("tip error [m]"); ax[1].legend(); ax[1].set_title("dt sweep")
-        rs = [r for r in results if r["case"] == "work_precision_mesh" and not r.get("reference")]
-        ax[2].loglog([r["wall_s"] for r in rs], [max(r["error_m"], 1e-16) for r in rs], "o-")
-        for r in rs:
-            ax[2].annotate(f"{r['tets']} tets", (r["wall_s"], r["error_m"]))
+            loglog_rows(ax[1], [r for r in results if r["case"] == "work_precision_dt" and r["method"] == m],
+                        "wall_s", "error_m", label=m)
+        ax[1].set_xlabel("wall [s]"); ax[1].set_ylabel("tip error [m]"); ax[1].set_title("dt sweep")
+        loglog_rows(ax[2], [r for r in results if r["case"] == "work_precision_mesh" and not r.get("reference")],
+                    "wall_s", "error_m", annotate="tets")
         ax[2].set_xlabel("wall [s]"); ax[2].set_ylabel("tip error vs finest [m]"); ax[2].set_title("mesh sweep")
-        for a in ax:
-            a.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(od / "fem.png", dpi=90)
-        plt.close(fig)
-        files.append(od / "fem.png")
-    except ImportError:
-        log("matplotlib missing: no PNG")
+        files.append(save_figure(fig, "fem", folder=od))
     return [str(f) for f in files]
 
 

@@ -14,7 +14,6 @@ All runs float32 unless stated; progress goes to stderr.
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +23,7 @@ import jaxpba
 import jaxpba.fluids as fl
 from jaxpba.fluids import compat
 
-from .common import best_time, log, out_dir, peak_rss_mb, report
+from .common import best_time, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 F32 = jnp.float32
 
@@ -129,11 +128,8 @@ def work_precision(ns, dts_per_n, T=0.5):
 
 def _write_outputs(wp, orders, results):
     d = out_dir()
-    files = []
-    p = d / "fluids_work_precision.json"
-    p.write_text(json.dumps({"taylor_green": wp, "fitted_spatial_order": orders, "throughput": results},
-                            indent=2, default=float))
-    files.append(p)
+    files = [write_json("fluids_work_precision", {"taylor_green": wp, "fitted_spatial_order": orders,
+                                                  "throughput": results}, d)]
     lines = ["# Fluids benchmark", "", "## Throughput", "", "| case | impl | steps/s | ratio vs raw jax-cfd |",
              "|---|---|---|---|"]
     for r in results:
@@ -147,35 +143,18 @@ def _write_outputs(wp, orders, results):
                      f"{r['wall_s'] * 1e3:.2f} |")
     lines += ["", "Fitted spatial order (smallest Courant number): " +
               ", ".join(f"{k}: {v:.2f}" for k, v in orders.items())]
-    p = d / "fluids_work_precision.md"
-    p.write_text("\n".join(lines) + "\n")
-    files.append(p)
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    files.append(write_markdown("fluids_work_precision", lines, d))
+    fig, ax = subplots(2)
+    if fig is not None:
         for sch in sorted({r["scheme"] for r in wp}):
             rs = [r for r in wp if r["scheme"] == sch]
-            ax[0].loglog([r["wall_s"] for r in rs], [r["error"] for r in rs], "o", label=sch)
+            loglog_rows(ax[0], rs, "wall_s", "error", label=sch, style="o")
             c0 = min(r["courant"] for r in rs)
-            rr = [r for r in rs if r["courant"] == c0]
-            ax[1].loglog([r["n"] for r in rr], [r["error"] for r in rr], "o-", label=sch)
-        ax[0].set_xlabel("wall time (s)")
-        ax[0].set_ylabel("max error at t=0.5")
+            loglog_rows(ax[1], [r for r in rs if r["courant"] == c0], "n", "error", label=sch)
+        ax[0].set_xlabel("wall time (s)"); ax[0].set_ylabel("max error at t=0.5")
         ax[0].set_title("Taylor-Green work-precision")
-        ax[1].set_xlabel("n (cells per side)")
-        ax[1].set_title("error vs resolution")
-        for a in ax:
-            a.legend(fontsize=8)
-            a.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        p = d / "fluids_work_precision.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        files.append(p)
-    except Exception as e:  # pragma: no cover - plotting is optional
-        log(f"plot skipped: {e}")
+        ax[1].set_xlabel("n (cells per side)"); ax[1].set_title("error vs resolution")
+        files.append(save_figure(fig, "fluids_work_precision", folder=d, dpi=100))
     return files
 
 

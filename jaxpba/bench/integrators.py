@@ -14,7 +14,6 @@ time of the whole (compiled) run [s]. Writes ``integrators.json``, ``integrators
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +24,7 @@ from .. import simulate
 from ..builders import chain
 from ..scene import Scene
 from ..springs import Anchors
-from .common import best_time, log, out_dir, report
+from .common import best_time, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 METHODS = ("explicit_euler", "symplectic_euler", "verlet", "rk4", "implicit_euler")
 
@@ -64,8 +63,7 @@ def _run(scene, st, T, dt, method):
 def write_outputs(results, stem="integrators", title="Work-precision: integrators"):
     """JSON, markdown table and log-log PNG of ``results`` records (problem, method, dt, error_m, wall_s)."""
     od = out_dir()
-    files = [od / f"{stem}.json", od / f"{stem}.md"]
-    files[0].write_text(json.dumps(results, indent=1, default=float))
+    files = [write_json(stem, results, od)]
     lines = [f"# {title}", ""]
     for prob in sorted({r["problem"] for r in results}):
         lines += [f"## {prob}", "", "| method | dt [s] | steps | error [m] | wall [ms] |", "|---|---|---|---|---|"]
@@ -73,30 +71,16 @@ def write_outputs(results, stem="integrators", title="Work-precision: integrator
             if r["problem"] == prob:
                 lines.append(f"| {r['method']} | {r['dt']:.3g} | {r['steps']} | {r['error_m']:.3e} | {1e3 * r['wall_s']:.3f} |")
         lines.append("")
-    files[1].write_text("\n".join(lines))
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        probs = sorted({r["problem"] for r in results})
-        fig, axes = plt.subplots(1, len(probs), figsize=(5 * len(probs), 4), squeeze=False)
-        for ax, prob in zip(axes[0], probs):
+    files.append(write_markdown(stem, lines, od))
+    probs = sorted({r["problem"] for r in results})
+    fig, axes = subplots(len(probs))
+    if fig is not None:
+        for ax, prob in zip(axes, probs):
             for m in dict.fromkeys(r["method"] for r in results):
-                rs = [r for r in results if r["problem"] == prob and r["method"] == m and np.isfinite(r["error_m"])]
-                if rs:
-                    ax.loglog([r["wall_s"] for r in rs], [max(r["error_m"], 1e-16) for r in rs], "o-", label=m)
-            ax.set_xlabel("wall time [s]")
-            ax.set_ylabel("error at T [m]")
-            ax.set_title(prob)
-            ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=8)
-        fig.tight_layout()
-        png = od / f"{stem}.png"
-        fig.savefig(png, dpi=90)
-        plt.close(fig)
-        files.append(png)
-    except ImportError:
-        log("matplotlib missing: no PNG (pip install 'jaxpba[viz]')")
+                loglog_rows(ax, [r for r in results if r["problem"] == prob and r["method"] == m], "wall_s", "error_m",
+                            label=m)
+            ax.set_xlabel("wall time [s]"); ax.set_ylabel("error at T [m]"); ax.set_title(prob)
+        files.append(save_figure(fig, stem, folder=od))
     return [str(f) for f in files]
 
 

@@ -15,14 +15,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import simulate
-from .common import best_time, log, out_dir, report
+from .common import best_time, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 METHODS = ("implicit_midpoint", "symplectic_euler", "explicit_euler", "implicit_euler", "rk4",
            "explicit_gyroscopic")
@@ -75,9 +74,7 @@ def work_precision(dts):
 
 def _write(results, ensemble, ref_check):
     od = out_dir()
-    files = [od / "rigid.json", od / "rigid.md"]
-    files[0].write_text(json.dumps({"work_precision": results, "ensemble": ensemble,
-                                    "reference_check": ref_check}, indent=1, default=float))
+    files = [write_json("rigid", {"work_precision": results, "ensemble": ensemble, "reference_check": ref_check}, od)]
     fmt = lambda v: "diverged" if v is None else f"{v:.2e}"
     lines = ["# Rigid bodies", "", f"## Work-precision: torque-free top I0 = diag(1,2,3), omega0 = {W0[0].tolist()}, T = {T} s, float64",
              "", f"Reference: rk4 dt=1e-4; rk4 dt=2e-4 differs from it by {fmt(ref_check['orientation_rad'])} rad.", "",
@@ -92,31 +89,17 @@ def _write(results, ensemble, ref_check):
     for e in ensemble:
         lines.append(f"| {e['variant']} | {e['bodies']} | {e['steps']} | {e['wall_s']:.3f} | "
                      f"{e['body_steps_per_s']:.3g} | {e['body_steps_per_s'] / base:.1f}x |")
-    files[1].write_text("\n".join(lines) + "\n")
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        keys = [("orientation_rad", "orientation error [rad]"), ("L_body_rel", "body-frame L error (rel)"),
-                ("energy_rel", "kinetic energy error (rel)")]
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    files.append(write_markdown("rigid", lines, od))
+    keys = [("orientation_rad", "orientation error [rad]"), ("L_body_rel", "body-frame L error (rel)"),
+            ("energy_rel", "kinetic energy error (rel)")]
+    fig, axes = subplots(3)
+    if fig is not None:
         for ax, (k, lab) in zip(axes, keys):
             for m in METHODS:
-                rs = [r for r in results if r["method"] == m and r[k] is not None]
-                if rs:
-                    ax.loglog([r["wall_s"] for r in rs], [max(r[k], 1e-16) for r in rs], "o-", label=m)
-            ax.set_xlabel("wall time [s]")
-            ax.set_ylabel(lab)
-            ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=8)
-        fig.suptitle("torque-free asymmetric top, T = 10 s (world L: exact for all but explicit_gyroscopic)")
-        fig.tight_layout()
-        png = od / "rigid.png"
-        fig.savefig(png, dpi=90)
-        plt.close(fig)
-        files.append(png)
-    except ImportError:
-        log("matplotlib missing: no PNG (pip install 'jaxpba[viz]')")
+                loglog_rows(ax, [r for r in results if r["method"] == m], "wall_s", k, label=m)
+            ax.set_xlabel("wall time [s]"); ax.set_ylabel(lab)
+        files.append(save_figure(fig, "rigid", folder=od, title="torque-free asymmetric top, T = 10 s "
+                                 "(world L: exact for all but explicit_gyroscopic)"))
     return [str(f) for f in files]
 
 
