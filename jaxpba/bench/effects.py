@@ -15,7 +15,8 @@ import numpy as np
 
 from .. import simulate
 from ..builders import cloth_positions
-from ..contact import GroundPlane, SphereCollider
+from ..contact import HardContact
+from ..geometry import Plane, Sphere
 from ..forces import Gravity, LinearDrag
 from ..lattice import LatticeSprings
 from ..scene import Scene
@@ -28,9 +29,9 @@ def _effects(n, pos):
         ("gravity", dict(effects=[Gravity.create()])),
         ("drag", dict(effects=[LinearDrag.create(0.01)])),
         ("springs", dict(effects=[LatticeSprings.create((n, n), pos, ks=50.0, kd=0.5)])),
-        ("anchors", dict(effects=[Anchors.create(np.arange(n), pos[:n], k=100.0, c=0.1)])),
-        ("ground", dict(colliders=[GroundPlane.create(height=-0.05)])),
-        ("sphere", dict(colliders=[SphereCollider.create([0.1, -0.2, 0.1], 0.1)])),
+        ("anchors", dict(effects=[Anchors.create(np.arange(n), pos[:n], ks=100.0, kd=0.1)])),
+        ("ground", dict(colliders=[HardContact.create(Plane.create(offset=-0.05))])),
+        ("sphere", dict(colliders=[HardContact.create(Sphere.create([0.1, -0.2, 0.1], 0.1))])),
     ]
 
 
