@@ -38,10 +38,23 @@ def register(cls: Type[Integrator]) -> Type[Integrator]:
     return cls
 
 
+def _load_families() -> None:
+    """Import the families that register their own integrators (rigid, fluids), so a
+    family-specific name resolves without the user importing that family first."""
+    import importlib
+    for mod in ("jaxpba.rigid.integrators", "jaxpba.fluids.integrators"):
+        try:
+            importlib.import_module(mod)
+        except ImportError:  # an optional family's dependency is missing (e.g. jax-cfd)
+            pass
+
+
 def get(integrator) -> Integrator:
     """An integrator instance from a name or an instance."""
     if isinstance(integrator, Integrator):
         return integrator
+    if isinstance(integrator, str) and integrator not in _BY_NAME:
+        _load_families()
     if isinstance(integrator, str) and integrator in _BY_NAME:
         return _BY_NAME[integrator]()
     raise ValueError(f"integrator: unknown {integrator!r}; choose one of {tuple(_BY_NAME)} or pass an Integrator")
