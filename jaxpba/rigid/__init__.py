@@ -26,6 +26,7 @@ from . import quat
 from . import integrators
 from .body import RigidBody, box, box_mesh, capsule, custom, cylinder, from_mesh, sphere, sphere_mesh
 from .contact import ImpulseContact, PenaltyContact, Plane, Sphere, SphereCollider
+from .material import ImpulseMaterial
 from .body_contact import BodyContact, SmoothBodyContact
 from .particle_contact import ParticleBodyContact
 from .effects import Damping, ForceTorque, Gravity, PointForce, PointSprings
@@ -38,7 +39,7 @@ from .state import Kinematics, RigidState
 
 __all__ = [
     "quat", "integrators", "RigidBody", "box", "sphere", "capsule", "cylinder", "from_mesh", "custom", "box_mesh",
-    "sphere_mesh", "BodyContact", "SmoothBodyContact", "ParticleBodyContact", "ImpulseContact", "PenaltyContact", "Plane", "Sphere", "SphereCollider", "Damping",
+    "sphere_mesh", "BodyContact", "SmoothBodyContact", "ParticleBodyContact", "ImpulseContact", "ImpulseMaterial", "PenaltyContact", "Plane", "Sphere", "SphereCollider", "Damping",
     "ForceTorque", "Gravity", "PointForce", "PointSprings", "INTEGRATORS", "ImplicitMidpoint",
     "ExplicitGyroscopic", "MassProperties",
     "box_properties", "capsule_properties", "check_mesh", "cylinder_properties",

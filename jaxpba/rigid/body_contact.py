@@ -42,6 +42,7 @@ from .. import validate as V
 from . import collide
 from .broadphase import Pairs, first_true as _first, sweep_pairs
 from .contact import check_colliders
+from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics
 
 __all__ = ["BodyContact", "SmoothBodyContact", "Contacts", "ContactCache", "Push", "find_contacts"]
@@ -96,7 +97,8 @@ def _default_ground():
 
 
 def _check_common(self, name):
-    for fld in ("friction", "margin"):
+    fields = ("margin",) if isinstance(self, BodyContact) else ("friction", "margin")   # BodyContact: material
+    for fld in fields:
         V.check_finite(f"{name}.{fld}", getattr(self, fld))
         V.check_nonnegative(f"{name}.{fld}", getattr(self, fld))
     for fld in ("pair_capacity", "contact_capacity", "window"):
@@ -286,15 +288,15 @@ def _shapes_from(bodies, dtype):
 
 
 @struct.dataclass
-class BodyContact:
+class BodyContact(MaterialFields):
     """Non-smooth contact of bodies with each other and with static colliders (see the
     module docstring). Build with :meth:`create`; set as ``RigidScene.contact``.
 
     shapes: the bodies' :class:`~jaxpba.rigid.collide.ShapeSet`; colliders: tuple of
-    static shapes (``jp.Plane``, ``jp.Sphere``); restitution () e in [0, 1]; friction ()
-    mu; bounce_speed () m/s (slower impacts are inelastic); correction () fraction of the
-    depth beyond ``slop`` [m] removed per step; recovery_speed () m/s cap of that push;
-    margin () m (speculative contact distance and AABB growth); iterations,
+    static shapes (``jp.Plane``, ``jp.Sphere``); material: the
+    :class:`~jaxpba.rigid.material.ImpulseMaterial` shared with ``ImpulseContact``
+    (restitution, friction, bounce_speed, correction, recovery_speed, slop; readable as
+    ``contact.friction`` etc.); margin () m (speculative contact distance and AABB growth); iterations,
     push_iterations: solver passes (static); pair_capacity, window, contact_capacity:
     broad-phase and contact slots (static); warn: warn at run time on overflow
     (``create(check=True)``).
@@ -302,12 +304,7 @@ class BodyContact:
 
     shapes: collide.ShapeSet
     colliders: tuple = ()
-    restitution: jnp.ndarray = 0.0
-    friction: jnp.ndarray = 0.5
-    bounce_speed: jnp.ndarray = 0.2
-    correction: jnp.ndarray = 0.2
-    recovery_speed: jnp.ndarray = 1.0
-    slop: jnp.ndarray = 1e-4
+    material: ImpulseMaterial = ImpulseMaterial()
     margin: jnp.ndarray = 0.01
     iterations: int = struct.static_field(default=20)
     push_iterations: int = struct.static_field(default=10)
@@ -331,10 +328,11 @@ class BodyContact:
         shapes = _shapes_from(bodies, dtype)
         B = len(shapes.kinds)
         colliders = _default_ground() if colliders is None else check_colliders("BodyContact.colliders", colliders)
-        f = lambda x: jnp.asarray(x, dtype)
-        out = cls(shapes=shapes, colliders=colliders, restitution=f(restitution), friction=f(friction),
-                  bounce_speed=f(bounce_speed), correction=f(correction), recovery_speed=f(recovery_speed),
-                  slop=f(slop), margin=f(margin), iterations=int(iterations), push_iterations=int(push_iterations),
+        material = ImpulseMaterial.create(restitution=restitution, friction=friction, bounce_speed=bounce_speed,
+                                          correction=correction, recovery_speed=recovery_speed, slop=slop,
+                                          dtype=dtype, owner="BodyContact")
+        out = cls(shapes=shapes, colliders=colliders, material=material, margin=jnp.asarray(margin, dtype),
+                  iterations=int(iterations), push_iterations=int(push_iterations),
                   pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
                   contact_capacity=int(contact_capacity or max(16 * B, 64)), warn=bool(check))
         out.check_params()
@@ -343,11 +341,7 @@ class BodyContact:
     def check_params(self, num_bodies=None):
         """Validate parameters (host side)."""
         _check_common(self, "BodyContact")
-        for fld in ("restitution", "bounce_speed", "correction", "recovery_speed", "slop"):
-            V.check_finite(f"BodyContact.{fld}", getattr(self, fld))
-            V.check_nonnegative(f"BodyContact.{fld}", getattr(self, fld))
-        if not V.is_tracer(self.restitution) and float(np.asarray(self.restitution)) > 1:
-            raise ValueError(f"BodyContact.restitution: must be in [0, 1], got {float(np.asarray(self.restitution))}")
+        self.material.check("BodyContact")
         if num_bodies is not None and len(self.shapes.kinds) != num_bodies:
             raise ValueError(f"BodyContact.shapes: {len(self.shapes.kinds)} shapes for {num_bodies} bodies")
         if int(self.iterations) < 1:

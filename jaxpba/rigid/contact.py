@@ -37,6 +37,7 @@ from .. import struct
 from .. import validate as V
 from ..geometry import Plane, Sphere, is_shape
 from ..springs import safe_norm
+from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics, point_velocities
 
 __all__ = ["Plane", "Sphere", "SphereCollider", "ImpulseContact", "PenaltyContact", "contact_points",
@@ -169,33 +170,25 @@ def _material(name, restitution, friction, extra):
 
 
 @struct.dataclass
-class ImpulseContact:
+class ImpulseContact(MaterialFields):
     """Velocity-level contact with restitution and Coulomb friction (non-smooth).
     Build with :meth:`create`; set as ``RigidScene.create(..., contact=)``.
 
     colliders: tuple of ``jp.Plane`` / ``jp.Sphere`` (the particle core's
       ``jaxpba.GroundPlane`` / ``jaxpba.SphereCollider`` work too: only their geometry
       is used).
-    restitution: () normal restitution e in [0, 1] (applied above ``bounce_speed``).
-    friction: () Coulomb coefficient mu >= 0.
-    bounce_speed: () m/s; slower impacts are inelastic (resting contact stays quiet).
-    correction: () fraction of a penetration removed per step by the split impulse
-      (position only: no momentum, no energy).
-    recovery_speed: () m/s, the largest pseudo-velocity of that correction.
-    slop: () m, penetration left uncorrected (round-off-size sinking from rotation within a
-      step; correcting it would lift the body, i.e. add potential energy, every step).
+    material: the :class:`~jaxpba.rigid.material.ImpulseMaterial` (restitution, friction,
+      bounce_speed, correction, recovery_speed, slop; readable as ``contact.friction``
+      etc.). The default ``slop`` here is 1e-6 m, round-off-size sinking from rotation
+      within a step (correcting it would lift the body, i.e. add potential energy, every
+      step); body-body contact keeps 1e-4 m, where stacked manifolds need the room.
     iterations: Gauss-Seidel sweeps over a body's contact points (static). 20 by default:
       with 10, a tetrahedron resting on a face kept creeping at ~3e-5 rad/s (unconverged
       friction); with 20 it rests to ~3e-8 rad/s.
     """
 
     colliders: tuple = ()
-    restitution: jnp.ndarray = 0.0
-    friction: jnp.ndarray = 0.5
-    bounce_speed: jnp.ndarray = 0.2
-    correction: jnp.ndarray = 0.2
-    recovery_speed: jnp.ndarray = 1.0
-    slop: jnp.ndarray = 1e-6
+    material: ImpulseMaterial = ImpulseMaterial()
     iterations: int = struct.static_field(default=20)
 
     @classmethod
@@ -206,21 +199,14 @@ class ImpulseContact:
             raise ValueError("ImpulseContact.colliders: no colliders given")
         if int(iterations) < 1:
             raise ValueError(f"ImpulseContact.iterations: must be >= 1, got {iterations}")
-        f = jnp.result_type(float)
-        out = cls(colliders=colliders, restitution=jnp.asarray(restitution, f), friction=jnp.asarray(friction, f),
-                  bounce_speed=jnp.asarray(bounce_speed, f), correction=jnp.asarray(correction, f),
-                  recovery_speed=jnp.asarray(recovery_speed, f), slop=jnp.asarray(slop, f),
-                  iterations=int(iterations))
-        out.check()
-        return out
+        material = ImpulseMaterial.create(restitution=restitution, friction=friction, bounce_speed=bounce_speed,
+                                          correction=correction, recovery_speed=recovery_speed, slop=slop,
+                                          owner="ImpulseContact")
+        return cls(colliders=colliders, material=material, iterations=int(iterations))
 
     def check(self, num_bodies=None):
         """Validate parameters (host side; called by the scene builder)."""
-        _material("ImpulseContact", self.restitution, self.friction,
-                  (("bounce_speed", self.bounce_speed), ("correction", self.correction),
-                   ("recovery_speed", self.recovery_speed), ("slop", self.slop)))
-        if not V.is_tracer(self.correction) and float(np.asarray(self.correction)) > 1:
-            raise ValueError(f"ImpulseContact.correction: must be in [0, 1], got {float(np.asarray(self.correction))}")
+        self.material.check("ImpulseContact")
 
     def apply(self, scene, state, kin: Kinematics, P, L, dt):
         """Contact-corrected momenta (P, L) (B, 3) given the pose in ``state``/``kin``, and
@@ -230,8 +216,7 @@ class ImpulseContact:
         v = P / scene.mass[:, None]
         w = jnp.einsum("bij,bj->bi", kin.inv_inertia, L)
         dtype = P.dtype
-        args = [jnp.asarray(a, dtype) for a in (self.restitution, self.friction, self.bounce_speed,
-                                                 self.correction, self.recovery_speed, self.slop)]
+        args = self.material.values(dtype)
         solve = lambda v_, w_, mi, Ii, r_, n_, g_, m_: _solve_one(
             v_, w_, mi, Ii, r_, n_, g_, m_, dt, *args, self.iterations)
         v, w, dv, dw = jax.vmap(solve)(v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask)
