@@ -41,7 +41,7 @@ from .. import struct
 from .. import validate as V
 from . import collide
 from .broadphase import Pairs, first_true as _first, sweep_pairs
-from .contact import check_colliders
+from .contact import _tangents, check_colliders
 from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics
 
@@ -188,14 +188,6 @@ def _mv(A, x):
     """Batched 3 x 3 matrix-vector products (..., 3, 3) x (..., 3) as elementwise sums
     (batched dot_general of tiny matrices is slow on XLA CPU)."""
     return jnp.sum(A * x[..., None, :], -1)
-
-
-def _tangents(n):
-    a = jnp.where(jnp.abs(n[..., :1]) < 0.9, jnp.asarray([1.0, 0.0, 0.0], n.dtype),
-                  jnp.asarray([0.0, 1.0, 0.0], n.dtype))
-    t1 = jnp.cross(n, a)
-    t1 = t1 / jnp.sqrt(jnp.sum(t1 * t1, axis=-1, keepdims=True))
-    return t1, jnp.cross(n, t1)
 
 
 def _pad(x, value=0.0):

@@ -89,6 +89,8 @@ def contact_points(scene, state, kin: Kinematics, colliders):
 
 
 def _tangents(n):
+    """Two unit tangents (t1, t2) (..., 3) completing the unit normals n (..., 3) to a
+    right-handed frame (shared by the impulse and body contact solvers)."""
     a = jnp.where(jnp.abs(n[..., :1]) < 0.9, jnp.asarray([1.0, 0.0, 0.0], n.dtype),
                   jnp.asarray([0.0, 1.0, 0.0], n.dtype))
     t1 = jnp.cross(n, a)
