@@ -37,3 +37,49 @@ def test_cli_prints_json_and_usage():
     assert json.loads(out.stdout)["benchmark"] == "cloth"
     bad = subprocess.run([sys.executable, "-m", "jaxpba.bench", "nope"], capture_output=True, text=True)
     assert bad.returncode == 2 and "benchmarks:" in bad.stderr
+
+
+def test_bisect_dt_finds_symplectic_euler_limit_on_harmonic_oscillator():
+    """Symplectic Euler on x'' = -w^2 x is stable iff dt < 2/w: the bisected dt_max (finite,
+    |x| <= 10 x0 over T = 50 s, dt traced) must land within a few percent below 2/w."""
+    import jax
+    import jax.numpy as jnp
+    from jaxpba.bench import stability
+    w = 3.0
+
+    def frames(dt, steps, save_every):
+        def body(c, _):
+            x, v = c
+            v = v - dt * w ** 2 * x
+            x = x + dt * v
+            return (x, v), jnp.abs(x)
+        one = jnp.ones((), dt.dtype)
+        return jax.lax.scan(body, (one, 0 * one), None, length=steps)[1][::save_every]
+    stable = stability.rollout_criterion(frames, 50.0, 10.0)
+    res = stability.bisect_dt(stable, 0.01, 5.0, rtol=0.005)
+    assert res["bounded"] and 0.95 * (2 / w) < res["dt_max"] <= 2 / w < res["dt_unstable"]
+    assert stable(0.9 * 2 / w) and not stable(1.05 * 2 / w)
+
+
+def test_bisect_dt_brackets_and_edge_cases():
+    from jaxpba.bench import stability
+    calls = []
+
+    def below(limit):
+        def f(dt):
+            calls.append(dt)
+            return dt < limit
+        return f
+    r = stability.bisect_dt(below(0.3), 0.01, 1.0, rtol=0.01)
+    assert r["bounded"] and 0.3 / 1.01 <= r["dt_max"] < 0.3 <= r["dt_unstable"] <= 0.3 * 1.01
+    assert r["evaluations"] == len(calls) < 12          # log-space bisection: ~log2(log(100)/log(1.01))
+    assert stability.bisect_dt(lambda dt: True, 0.01, 1.0) == {"dt_max": 1.0, "dt_unstable": None,
+                                                                 "bounded": False, "evaluations": 1}
+    assert stability.bisect_dt(lambda dt: False, 0.01, 1.0)["dt_max"] is None
+    # bracket from a sweep: largest finite dt to smallest diverged one; retries lower if needed
+    recs = [{"dt": 0.1, "error": 1.0}, {"dt": 0.05, "error": 0.5}, {"dt": 0.2, "error": float("inf")}]
+    r = stability.dt_max_from_sweep(below(0.15), recs, 10.0)
+    assert r["bracket"] == [0.1, 0.2] and abs(r["dt_max"] - 0.15) < 0.01
+    r = stability.dt_max_from_sweep(below(0.03), recs, 10.0)
+    assert r["bracket"] == [0.0125, 0.1] and abs(r["dt_max"] - 0.03) < 0.001
+    assert stability.horizon_steps(1.0, 0.3) == 16 and stability.horizon_steps(10.0, 0.01) == 1024

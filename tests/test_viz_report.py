@@ -111,3 +111,45 @@ def test_bench_common_writes_tables_and_json(tmp_path):
     import json
     assert json.loads(files[0].read_text())["results"][0]["n"] == 4
     assert files[1].read_text().startswith("# bench t\n\n| n |")
+
+
+def test_order_ignores_saturated_and_floor_points():
+    # error saturates at 1.7 rad for coarse steps, is first order below, and sits on a floor
+    # of 1e-3 at the finest steps: the fitted order is that of the middle range
+    def sweep(errs):
+        return {"results": [{"problem": "p", "method": "m", "dt": dt, "steps": int(1 / dt), "error_rad": e,
+                             "wall_s": 1e-3 / dt} for dt, e in errs]}
+    recs = R.normalise("f", sweep([(0.04, 1.7), (0.02, 1.7), (0.01, 1e-2), (0.005, 5e-3), (0.0025, 2.5e-3),
+                                   (0.00125, 1.26e-3), (0.000625, 1e-3), (0.0003, 1e-3)]))
+    assert R.observed_order(recs) == pytest.approx(1.0)
+    assert R.observed_order(R.normalise("f", sweep([(0.02, 1.7), (0.005, 1.75)]))) is None
+
+
+def test_tied_variables_are_one_sweep():
+    # a grid refined at a fixed Courant number: n up, dt down together -> one line, an order
+    doc = {"results": [{"problem": "tg", "scheme": "s", "n": n, "dt": 1.0 / n, "steps": n, "error": n ** -2.0,
+                        "wall_s": 1e-6 * n ** 3} for n in (8, 16, 32, 64, 128)]}
+    recs = R.normalise("fl", doc)
+    assert all(r["single_variable"] for r in recs) and R.observed_order(recs) == pytest.approx(2.0)
+
+
+def test_page_shows_stability_compile_gradient_and_default(tmp_path):
+    doc = doc_two_methods()
+    doc.update(problems={"osc": "An oscillator."}, stability_criterion="finite and bounded",
+               gradient="d err / d mass", default_integrator={"method": "euler", "where": "the default"},
+               method_summaries=[{"kind": "method_summary", "problem": "osc", "method": "euler", "dt_max": 0.5,
+                                  "dt_unstable": 0.51, "bounded": True, "compile_s": 0.2, "step_s": 1e-5,
+                                  "grad_ratio": 2.5, "grad_s": 0.01, "stable_dt_estimate": 0.45},
+                                 {"kind": "method_summary", "problem": "osc", "method": "rk4", "dt_max": 1.0,
+                                  "bounded": False, "grad_error": "TypeError: no"}])
+    recs = R.normalise("fake", doc)
+    answers, files = R.build(recs, {"fake": {"status": "ok"}}, tmp_path, quick=False, env={}, elapsed=1.0,
+                             method_summaries=R.summaries("fake", doc), metas={"fake": R.meta(doc)})
+    page = (tmp_path / R.PAGE).read_text()
+    assert "An oscillator." in page and "Stability criterion: finite and bounded." in page
+    assert "**Why `euler` is the default** (the default)." in page and "largest stable step 0.5 s" in page
+    row = next(l for l in page.splitlines() if l.startswith("| euler | 3 |"))
+    assert "| 0.5 s | 0.45 s | 5e+04 | 0.2 s | 2.5x (10 ms) |" in row
+    assert ">= 1 s (stable at every dt tried)" in page and "n/a (TypeError)" in page
+    again = R.main(["--from-json", str(tmp_path / "results.json"), "--out", str(tmp_path / "b"), "--families", "fake"])
+    assert "Why `euler`" in (tmp_path / "b" / R.PAGE).read_text() and again["benchmark"] == "report"

@@ -14,7 +14,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import jax
 
-__all__ = ["log", "best_time", "environment", "report", "out_dir", "peak_rss_mb", "dumps", "write_json",
+__all__ = ["log", "best_time", "compile_and_run", "gradient_cost", "environment", "report", "out_dir", "peak_rss_mb", "dumps", "write_json",
            "markdown_table", "write_markdown", "write_table", "subplots", "loglog_rows", "save_figure", "write_outputs"]
 
 
@@ -40,6 +40,33 @@ def best_time(fn: Callable, *args, repeats: int = 3, min_time: float = 0.0):
         best = min(best, time.perf_counter() - t)
         n += 1
     return first, best, out
+
+
+def compile_and_run(fn: Callable, *args, repeats: int = 3, min_time: float = 0.0):
+    """:func:`best_time` with the compile share split off: ``(compile_s, best_s, out)`` where
+    ``compile_s`` is the first call's wall time minus the best run's."""
+    first, best, out = best_time(fn, *args, repeats=repeats, min_time=min_time)
+    return max(first - best, 0.0), best, out
+
+
+def gradient_cost(loss: Callable, p0, *, repeats: int = 3) -> Dict[str, Any]:
+    """Cost of ``jax.value_and_grad(loss)`` at ``p0`` against ``loss`` alone (both jitted).
+
+    Returns ``{"forward_s", "grad_s", "grad_ratio" (= grad_s / forward_s),
+    "grad_compile_s", "grad_value"}``, or ``{"grad_error": message}`` when the
+    gradient cannot be taken (e.g. a loop JAX cannot reverse).
+    """
+    import jax.numpy as jnp
+    import numpy as np
+    p0 = jnp.asarray(p0)
+    try:
+        _, t_f, _ = compile_and_run(jax.jit(loss), p0, repeats=repeats)
+        c_g, t_g, (_, g) = compile_and_run(jax.jit(jax.value_and_grad(loss)), p0, repeats=repeats)
+    except Exception as e:  # noqa: BLE001 - reported, not hidden
+        return {"grad_error": f"{type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}"}
+    g = float(np.asarray(g))
+    return {"forward_s": t_f, "grad_s": t_g, "grad_ratio": t_g / t_f if t_f > 0 else None,
+            "grad_compile_s": c_g, "grad_value": g if np.isfinite(g) else None}
 
 
 def peak_rss_mb() -> float:

@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .common import best_time, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
+from .stability import dt_max_from_sweep, rollout_criterion
+from .common import best_time, compile_and_run, gradient_cost, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 
 def _compile_then_time(fn, *args):
@@ -143,47 +144,114 @@ def _tip_traj(scene, st, tip, T, dt, integ, frames=20):
     dt = T / steps
     f = jax.jit(lambda sc, s: jp.simulate(sc, s, dt, steps, integrator=integ, save_every=save_every,
                                           save=lambda q: jnp.mean(q.x[tip, 1])).frames)
-    comp, best, y = best_time(f, scene, st, repeats=1)
-    return np.asarray(y), best, dt, steps
+    comp, best, y = compile_and_run(f, scene, st, repeats=1)
+    return np.asarray(y), best, dt, steps, comp
 
 
-def bench_work_precision(quick):
+T_BEAM = 0.5
+BOUND_M = 1.0
+STABILITY = (f"finite, and no vertex further than {BOUND_M:g} m (the beam's length) from its rest position "
+             f"within the horizon T = {T_BEAM:g} s (the reference tip swings by a few cm)")
+PROBLEM_TEXT = {
+    "cantilever_dt": "A cantilever beam, 1 x 0.1 x 0.1 m, 60 tetrahedra (n = 1), stable neo-Hookean, E = 1e5 Pa, "
+                     "nu = 0.3, rho = 100 kg/m^3, clamped at x = 0 and released from rest shape with a bending "
+                     "velocity (tip 0.5 m/s), to T = 0.5 s, float64. Error: largest difference of the mean tip "
+                     "height over 20 frames from symplectic Euler at dt = 1e-5 s on the same mesh [m].",
+    "cantilever_mesh": "The same beam on meshes of n = 1, 2, 3, ... cells through the thickness (6 x 10 n^3 "
+                       "tetrahedra) with the default integrator (symplectic Euler) at one dt, half the finest "
+                       "mesh's estimated stable step. Error: largest difference of the mean tip height over 20 "
+                       "frames from the finest mesh [m] (spatial error; the finest mesh is the reference).",
+}
+GRADIENT = "d(squared tip-trajectory error)/d(Young's modulus scale), cantilever_dt"
+DEFAULT = ("symplectic_euler", "the particle Scene default that FEM meshes use (jaxpba.Scene.create(integrator=...))")
+
+
+def _beam_stable_fn(scene, st, integ):
+    X = st.x
+
+    def frames(dt, steps, save_every):
+        import jaxpba as jp
+        return jp.simulate(scene, st, dt, steps, integrator=integ, save_every=save_every,
+                           save=lambda q: jnp.max(jnp.linalg.norm(q.x - X, axis=-1))).frames
+    return rollout_criterion(frames, T_BEAM, BOUND_M)
+
+
+def _beam_grad(scene, st, tip, ref, dt, integ, frames=20):
+    import jaxpba as jp
+    save_every = max(1, int(round(T_BEAM / (dt * frames))))
+    steps = save_every * frames
+    dt = T_BEAM / steps
+    el_i = next(i for i, e in enumerate(scene.effects) if hasattr(e, "material"))
+    ref = jnp.asarray(ref)
+
+    def loss(p):
+        eff = list(scene.effects)
+        el = eff[el_i]
+        eff[el_i] = el.replace(material=el.material.replace(youngs=el.material.youngs * p))
+        y = jp.simulate(scene.replace(effects=tuple(eff)), st, dt, steps, integrator=integ, save_every=save_every,
+                        save=lambda q: jnp.mean(q.x[tip, 1])).frames
+        return jnp.sum((y - ref[: y.shape[0]]) ** 2)
+    return gradient_cost(loss, 1.0, repeats=1)
+
+
+def bench_work_precision(quick, *, stability=True, grad=True):
+    """Records (dt sweep, mesh sweep) and per-method summaries (compile, dt_max, gradient)."""
     import jaxpba.fem as fem
-    T = 0.5
-    res = []
+    T = T_BEAM
+    res, summaries = [], []
     implicit = fem.FEMImplicitEuler(rtol=1e-10, cg_tol=1e-8, newton_iters=10)
     n = 1
     mesh, scene, st, tip = _beam_scene(n, np.float64)
-    ref, _, _, _ = _tip_traj(scene, st, tip, T, 1e-4, "symplectic_euler")
+    ref = _tip_traj(scene, st, tip, T, 1e-5, "symplectic_euler")[0]
     scale = np.abs(ref).max()
     log(f"fem: work-precision reference ({mesh.num_elements} tets), max tip {scale:.3f} m")
-    dts = [1e-2, 3e-3, 1e-3] if quick else [2e-2, 1e-2, 3e-3, 1e-3, 3e-4]
-    for name, integ, dd in (("fem_implicit_euler", implicit, dts), ("symplectic_euler", "symplectic_euler",
-                                                                     [d for d in dts if d <= 1e-3] + [5e-4])):
-        for dt in dd:
-            y, wall, dt, steps = _tip_traj(scene, st, tip, T, dt, integ)
-            err = float(np.abs(y - ref[: len(y)]).max()) if np.isfinite(y).all() else float("inf")
-            res.append({"case": "work_precision_dt", "method": name, "tets": mesh.num_elements, "dt": dt,
-                        "steps": steps, "error_m": err, "rel_error": err / scale, "wall_s": wall})
+    sweeps = {"fem_implicit_euler": [1e-2, 3e-3, 1e-3] if quick else [2e-2, 1e-2, 3e-3, 1e-3, 3e-4],
+              "symplectic_euler": [1e-3, 5e-4, 2.5e-4] if quick else [2e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4]}
+    for name, integ in (("fem_implicit_euler", implicit), ("symplectic_euler", "symplectic_euler")):
+        recs = []
+        for dt in sweeps[name]:
+            with np.errstate(all="ignore"):
+                y, wall, dt, steps, comp = _tip_traj(scene, st, tip, T, dt, integ)
+                err = float(np.abs(y - ref[: len(y)]).max()) if np.isfinite(y).all() else float("inf")
+            recs.append({"case": "work_precision_dt", "problem": "cantilever_dt", "method": name,
+                         "tets": mesh.num_elements, "dt": dt, "steps": steps, "error_m": err,
+                         "rel_error": err / scale, "wall_s": wall, "compile_s": comp})
             log(f"fem: {name} dt={dt:.1e}: error {err:.2e} m, {wall * 1e3:.0f} ms")
-    # resolution sweep, implicit at dt = 1e-3 vs the finest mesh
-    ns = [1, 2] if quick else [1, 2, 3]
+        res += recs
+        summ = {"kind": "method_summary", "problem": "cantilever_dt", "method": name,
+                "compile_s": float(np.median([r["compile_s"] for r in recs])),
+                "step_s": float(np.median([r["wall_s"] / r["steps"] for r in recs])),
+                "stable_dt_estimate": float(scene.stable_dt(integ))}
+        if stability:
+            summ.update(dt_max_from_sweep(_beam_stable_fn(scene, st, integ), recs, 0.05, error_key="error_m",
+                                          rtol=0.1 if quick else 0.02))
+            log(f"fem: {name} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
+        if grad and name == "symplectic_euler":
+            dtg = sweeps[name][len(sweeps[name]) // 2]
+            summ.update(_beam_grad(scene, st, tip, ref, dtg, integ), grad_dt=dtg)
+        summaries.append(summ)
+    # resolution sweep with the default integrator at one dt for every mesh: half the finest
+    # mesh's estimated stable step; error vs the finest mesh
+    ns = [1, 2, 3] if quick else [1, 2, 3, 4, 5]
+    scenes = {k: _beam_scene(k, np.float64) for k in ns}
+    dt_mesh = 0.5 * float(scenes[ns[-1]][1].stable_dt("symplectic_euler"))
     trajs = {}
-    for n in ns:
-        mesh, scene, st, tip = _beam_scene(n, np.float64)
-        y, wall, dt, steps = _tip_traj(scene, st, tip, T, 2e-3, implicit)
-        trajs[n] = (y, wall, mesh.num_elements)
+    for k in ns:
+        mesh, scene, st, tip = scenes[k]
+        y, wall, dtk, steps, comp = _tip_traj(scene, st, tip, T, dt_mesh, "symplectic_euler")
+        trajs[k] = (y, wall, mesh.num_elements, dtk, comp)
     yf = trajs[ns[-1]][0]
-    for n in ns[:-1]:
-        y, wall, ne = trajs[n]
-        err = float(np.abs(y - yf).max())
-        res.append({"case": "work_precision_mesh", "method": "fem_implicit_euler", "n": n, "tets": ne, "dt": 2e-3,
-                    "error_m": err, "rel_error": err / np.abs(yf).max(), "wall_s": wall})
-        log(f"fem: mesh n={n} ({ne} tets): error vs n={ns[-1]} {err:.2e} m, {wall * 1e3:.0f} ms")
-    res.append({"case": "work_precision_mesh", "method": "fem_implicit_euler", "n": ns[-1],
-                "tets": trajs[ns[-1]][2], "dt": 2e-3, "error_m": 0.0, "rel_error": 0.0,
-                "wall_s": trajs[ns[-1]][1], "reference": True})
-    return res
+    for k in ns[:-1]:
+        y, wall, ne, dtk, comp = trajs[k]
+        err = float(np.abs(y - yf).max()) if np.isfinite(y).all() else float("inf")
+        res.append({"case": "work_precision_mesh", "problem": "cantilever_mesh", "method": "symplectic_euler",
+                    "n": k, "tets": ne, "dt": dtk, "error_m": err, "rel_error": err / np.abs(yf).max(),
+                    "wall_s": wall, "compile_s": comp})
+        log(f"fem: mesh n={k} ({ne} tets): error vs n={ns[-1]} {err:.2e} m, {wall * 1e3:.0f} ms")
+    res.append({"case": "work_precision_mesh", "problem": "cantilever_mesh", "method": "symplectic_euler",
+                "n": ns[-1], "tets": trajs[ns[-1]][2], "dt": trajs[ns[-1]][3], "error_m": 0.0, "rel_error": 0.0,
+                "wall_s": trajs[ns[-1]][1], "compile_s": trajs[ns[-1]][4], "reference": True})
+    return res, summaries
 
 
 def _write(results):
@@ -238,12 +306,20 @@ def main(argv):
     ap.add_argument("--quick", action="store_true", help="smaller work-precision sweeps")
     ap.add_argument("--skip-wp", action="store_true", help="skip the work-precision sweep")
     ap.add_argument("--skip-cloth", action="store_true", help="skip the stiff-cloth case")
+    ap.add_argument("--skip-step", action="store_true", help="skip the implicit step-cost sizes")
+    ap.add_argument("--no-stability", action="store_true", help="skip the largest-stable-step bisection")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient cost")
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    results = bench_step([int(s) for s in a.sizes.split(",")], a.steps)
+    results = [] if a.skip_step else bench_step([int(s) for s in a.sizes.split(",")], a.steps)
     if not a.skip_cloth:
         results += bench_stiff_cloth()
+    summaries = []
     if not a.skip_wp:
-        results += bench_work_precision(a.quick)
+        wp, summaries = bench_work_precision(a.quick, stability=not a.no_stability, grad=not a.no_grad)
+        results += wp
     files = _write(results)
-    return report("fem", results, files=files)
+    return report("fem", results, files=files, method_summaries=summaries, problems=PROBLEM_TEXT,
+                  stability_criterion=STABILITY, gradient=GRADIENT + "; not for fem_implicit_euler (its Newton/CG "
+                  "loop; see `python -m jaxpba.bench compile` for its gradient)",
+                  default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})

@@ -23,7 +23,8 @@ import jaxpba
 import jaxpba.fluids as fl
 from jaxpba.fluids import compat
 
-from .common import best_time, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
+from .stability import dt_max_from_sweep, rollout_criterion
+from .common import best_time, compile_and_run, gradient_cost, log, out_dir, peak_rss_mb, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 F32 = jnp.float32
 
@@ -92,38 +93,90 @@ def three_d(n, steps, repeats):
                 us_per_cell_step=1e6 / sps / n ** 3, max_div=div)
 
 
-def work_precision(ns, dts_per_n, T=0.5):
-    """Taylor-Green error (max over faces) at t = T vs wall time, float64."""
-    recs = []
+PROBLEM = "taylor_green"
+COURANT = 0.4
+SCHEMES = (("central", "rk2"), ("central", "rk4"), ("van_leer", "explicit_euler"), ("maccormack", "explicit_euler"))
+STAB_N = 32
+BOUND = 2.0
+PROBLEM_TEXT = {PROBLEM: "Periodic 2D Taylor-Green vortex on [0, 2 pi)^2 (unit peak speed, viscosity 0.1 m^2/s), "
+                         f"n x n cells with dt = {COURANT} h (Courant number {COURANT}, capped at 0.9 of the "
+                         "scheme's advection + viscosity stability estimate), to t = 0.5 s, float64. Error: largest "
+                         "face-velocity difference from the analytic decaying vortex at t = 0.5 [m/s]; a sweep over n "
+                         "refines space and time together. Methods are advection scheme / time integrator."}
+STABILITY = (f"on the {STAB_N}^2 grid: finite, and the peak speed never above {BOUND:g}x its initial value within "
+             "the horizon (the exact flow only decays)")
+GRADIENT = f"d(squared velocity error at t = 0.5)/d(viscosity scale), {STAB_N}^2 grid"
+DEFAULT = ("explicit_euler", "the FluidScene default (advection van_leer), jaxpba.fluids.FluidScene.create(...)")
+
+
+def _tg(n, adv):
+    s = fl.taylor_green_scene(n, viscosity=0.1, advection=adv, dtype=jnp.float64)
+    return s, s.initial_state(fl.taylor_green_velocity(s))
+
+
+def _stable_fn(s, st, integ, T):
+    u0 = max(float(jnp.abs(u).max()) for u in st.velocity)
+
+    def frames(dt, steps, save_every):
+        return jaxpba.simulate(s, st, dt, steps, save_every=save_every, integrator=integ,
+                               save=lambda q: jnp.max(jnp.stack([jnp.abs(u).max() for u in q.velocity])) / u0).frames
+    return rollout_criterion(frames, T, BOUND)
+
+
+def _grad(s, st, integ, dt, steps, T):
+    ex = [jnp.asarray(b) for b in fl.taylor_green_velocity(s, t=T)]
+
+    def loss(p):
+        out = jaxpba.simulate(s.replace(viscosity=s.viscosity * p), st, dt, steps, save_every=steps,
+                              integrator=integ).final
+        return sum(jnp.sum((a - b) ** 2) for a, b in zip(out.velocity, ex))
+    return gradient_cost(loss, 1.0)
+
+
+def work_precision(ns, T=0.5, *, stability=True, grad=True, rtol=0.02):
+    """Taylor-Green error (max over faces) at t = T vs wall time, float64; per-scheme summaries."""
+    recs, summaries = [], []
     jax.config.update("jax_enable_x64", True)
     try:
-        for adv, integ in (("central", "rk2"), ("central", "rk4"), ("van_leer", "explicit_euler"),
-                           ("maccormack", "explicit_euler")):
+        for adv, integ in SCHEMES:
+            mine = []
             for n in ns:
-                for c in dts_per_n:
-                    s = fl.taylor_green_scene(n, viscosity=0.1, advection=adv, dtype=jnp.float64)
-                    st = s.initial_state(fl.taylor_green_velocity(s))
-                    # Courant number c, capped by the scheme's stability limit (advection + viscosity)
-                    dt = min(c * s.boundary.step[0], 0.9 / fl.stability_rate(s, st.velocity, integrator=integ))
-                    steps = max(1, int(round(T / dt)))
-                    dt = T / steps
-                    fn = jax.jit(lambda st, s=s, dt=dt, steps=steps, integ=integ: jaxpba.simulate(
-                        s, st, dt, steps, save_every=steps, integrator=integ).final)
-                    comp, best, out = best_time(fn, st, repeats=2)
-                    ex = fl.taylor_green_velocity(s, t=T)
-                    err = max(float(np.abs(np.asarray(a) - b).max()) for a, b in zip(out.velocity, ex))
-                    recs.append(dict(scheme=f"{adv}/{integ}", n=n, courant=c, dt=dt, steps=steps, error=err,
-                                     wall_s=best))
-                    log(f"work-precision {adv}/{integ} n={n} C={c}: err {err:.2e} in {best * 1e3:.1f} ms")
+                s, st = _tg(n, adv)
+                # Courant number COURANT, capped by the scheme's stability limit (advection + viscosity)
+                dt = min(COURANT * s.boundary.step[0], 0.9 / fl.stability_rate(s, st.velocity, integrator=integ))
+                steps = max(1, int(round(T / dt)))
+                dt = T / steps
+                fn = jax.jit(lambda st, s=s, dt=dt, steps=steps, integ=integ: jaxpba.simulate(
+                    s, st, dt, steps, save_every=steps, integrator=integ).final)
+                comp, best, out = compile_and_run(fn, st, repeats=2)
+                ex = fl.taylor_green_velocity(s, t=T)
+                err = max(float(np.abs(np.asarray(a) - b).max()) for a, b in zip(out.velocity, ex))
+                mine.append(dict(problem=PROBLEM, scheme=f"{adv}/{integ}", n=n, courant=COURANT, dt=dt, steps=steps,
+                                 error=err if np.isfinite(err) else float("inf"), wall_s=best, compile_s=comp))
+                log(f"work-precision {adv}/{integ} n={n}: err {err:.2e} in {best * 1e3:.1f} ms")
+            recs += mine
+            summ = {"kind": "method_summary", "problem": PROBLEM, "scheme": f"{adv}/{integ}",
+                    "compile_s": float(np.median([r["compile_s"] for r in mine])),
+                    "step_s": next((r["wall_s"] / r["steps"] for r in mine if r["n"] == STAB_N), None)}
+            s, st = _tg(STAB_N, adv)
+            summ["stable_dt_estimate"] = float(1.0 / fl.stability_rate(s, st.velocity, integrator=integ))
+            if stability:
+                summ.update(dt_max_from_sweep(_stable_fn(s, st, integ, T), [r for r in mine if r["n"] == STAB_N] or
+                                              [{"dt": 0.1 * s.boundary.step[0], "error": 0.0}], 2.0, rtol=rtol))
+                log(f"fluids: {adv}/{integ} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
+            if grad:
+                dt = min(COURANT * s.boundary.step[0], 0.9 * summ["stable_dt_estimate"])
+                steps = max(1, int(round(T / dt)))
+                summ.update(_grad(s, st, integ, T / steps, steps, T), grad_dt=T / steps)
+            summaries.append(summ)
     finally:
         jax.config.update("jax_enable_x64", False)
     orders = {}
     for sch in sorted({r["scheme"] for r in recs}):
-        c0 = min(dts_per_n)
-        pts = [(r["n"], r["error"]) for r in recs if r["scheme"] == sch and r["courant"] == c0]
+        pts = [(r["n"], r["error"]) for r in recs if r["scheme"] == sch and np.isfinite(r["error"])]
         if len(pts) >= 2:
             orders[sch] = float(-np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0])
-    return recs, orders
+    return recs, orders, summaries
 
 
 def _write_outputs(wp, orders, results):
@@ -141,7 +194,7 @@ def _write_outputs(wp, orders, results):
     for r in wp:
         lines.append(f"| {r['scheme']} | {r['n']} | {r['courant']} | {r['steps']} | {r['error']:.3e} | "
                      f"{r['wall_s'] * 1e3:.2f} |")
-    lines += ["", "Fitted spatial order (smallest Courant number): " +
+    lines += ["", f"Fitted order in h (Courant number {COURANT}): " +
               ", ".join(f"{k}: {v:.2f}" for k, v in orders.items())]
     files.append(write_markdown("fluids_work_precision", lines, d))
     fig, ax = subplots(2)
@@ -149,8 +202,7 @@ def _write_outputs(wp, orders, results):
         for sch in sorted({r["scheme"] for r in wp}):
             rs = [r for r in wp if r["scheme"] == sch]
             loglog_rows(ax[0], rs, "wall_s", "error", label=sch, style="o")
-            c0 = min(r["courant"] for r in rs)
-            loglog_rows(ax[1], [r for r in rs if r["courant"] == c0], "n", "error", label=sch)
+            loglog_rows(ax[1], rs, "n", "error", label=sch)
         ax[0].set_xlabel("wall time (s)"); ax[0].set_ylabel("max error at t=0.5")
         ax[0].set_title("Taylor-Green work-precision")
         ax[1].set_xlabel("n (cells per side)"); ax[1].set_title("error vs resolution")
@@ -161,21 +213,29 @@ def _write_outputs(wp, orders, results):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m jaxpba.bench fluids")
     ap.add_argument("--quick", action="store_true", help="smaller sizes/steps (a fast smoke test)")
+    ap.add_argument("--skip-throughput", action="store_true", help="only the Taylor-Green work-precision sweep")
+    ap.add_argument("--no-stability", action="store_true", help="skip the largest-stable-step bisection")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient cost")
     args = ap.parse_args(argv or [])
     q = args.quick
     results = []
-    for n, steps in ((64, 50), (128, 100)) if q else ((128, 200), (256, 50)):
+    for n, steps in (() if args.skip_throughput else ((64, 50), (128, 100)) if q else ((128, 200), (256, 50))):
         results += periodic(n, steps, repeats=2 if q else 3)
-    for adv in ("semi_lagrangian", "van_leer"):
-        results.append(smoke(64 if q else 128, 50 if q else 200, 2 if q else 3, advection=adv))
-    results.append(smoke(64 if q else 128, 50 if q else 200, 2 if q else 3, obstacle=True))
-    results.append(three_d(16 if q else 64, 5, 2))
-    for n in (32, 64) if q else (32, 64, 128, 256):
-        r = smoke(n, max(20, 200 * 128 ** 2 // n ** 2 // 4), 2)
-        r["case"] = f"cost vs size: smoke {n}^2"
-        results.append(r)
-    wp, orders = work_precision((8, 16, 32) if q else (16, 32, 64, 128), (0.1, 0.4))
-    log(f"fitted Taylor-Green spatial orders: {orders}")
+    if not args.skip_throughput:
+        for adv in ("semi_lagrangian", "van_leer"):
+            results.append(smoke(64 if q else 128, 50 if q else 200, 2 if q else 3, advection=adv))
+        results.append(smoke(64 if q else 128, 50 if q else 200, 2 if q else 3, obstacle=True))
+        results.append(three_d(16 if q else 64, 5, 2))
+        for n in (32, 64) if q else (32, 64, 128, 256):
+            r = smoke(n, max(20, 200 * 128 ** 2 // n ** 2 // 4), 2)
+            r["case"] = f"cost vs size: smoke {n}^2"
+            results.append(r)
+    wp, orders, summaries = work_precision((8, 16, 32) if q else (8, 16, 32, 64, 128),
+                                           stability=not args.no_stability, grad=not args.no_grad,
+                                           rtol=0.1 if q else 0.02)
+    log(f"fitted Taylor-Green orders in h: {orders}")
     files = _write_outputs(wp, orders, results)
     return report("fluids", results, files, work_precision=wp, fitted_spatial_order=orders,
-                  peak_rss_mb=peak_rss_mb())
+                  peak_rss_mb=peak_rss_mb(), method_summaries=summaries, problems=PROBLEM_TEXT,
+                  stability_criterion=STABILITY, gradient=GRADIENT + " (every scheme)",
+                  default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})

@@ -24,7 +24,8 @@ from .. import simulate
 from ..builders import chain
 from ..scene import Scene
 from ..springs import Anchors
-from .common import best_time, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
+from .stability import dt_max_from_sweep, rollout_criterion
+from .common import compile_and_run, gradient_cost, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 METHODS = ("explicit_euler", "symplectic_euler", "verlet", "rk4", "implicit_euler")
 
@@ -51,13 +52,59 @@ def spring_chain():
 PROBLEMS = {"damped_oscillator": damped_oscillator, "spring_chain": spring_chain}
 
 
+def _integ(method):
+    return I.ImplicitEuler(rtol=1e-10, cg_tol=1e-10) if method == "implicit_euler" else method
+
+
 def _run(scene, st, T, dt, method):
     steps = int(round(T / dt))
     dt = T / steps  # land exactly on T
-    integ = I.ImplicitEuler(rtol=1e-10, cg_tol=1e-10) if method == "implicit_euler" else method
+    integ = _integ(method)
     f = jax.jit(lambda s, st: simulate(s, st, dt, steps, integrator=integ, save_every=steps).final.x)
-    _, best, out = best_time(f, scene, st, repeats=3)
-    return best, np.asarray(out), steps, dt
+    compile_s, best, out = compile_and_run(f, scene, st, repeats=3)
+    return best, np.asarray(out), steps, dt, compile_s
+
+
+# the stability criterion: every frame finite and no particle further than BOUND x L from
+# where it started (L: the problem's length scale, LENGTH below)
+BOUND = 10.0
+LENGTH = {"damped_oscillator": 1.0, "spring_chain": 1.0}
+STABILITY = (f"finite, and no particle moves more than {BOUND:g} L from its start within the horizon "
+             "(L = 1 m: the oscillator's initial amplitude, the chain's length)")
+PROBLEM_TEXT = {
+    "damped_oscillator": "One 1 kg particle on a zero-length anchor spring (k = 4 N/m, c = 0.2 N s/m: "
+                         "omega = 2 rad/s, lightly damped) released from x0 = 1 m, to T = 5 s (about 1.6 periods). "
+                         "Error: largest position difference at T from the analytic solution [m].",
+    "spring_chain": "8 particles of 1 kg joined by 7 springs (ks = 100 N, strain-normalised, 1 m chain), "
+                    "first particle pinned, released horizontally under gravity (9.8 m/s^2), to T = 1 s. "
+                    "Error: largest particle position difference at T from RK4 at dt = 1e-5 s [m].",
+}
+GRADIENT_PROBLEM = "spring_chain"   # the oscillator's 40 us forward would time dispatch, not the method
+GRADIENT = "d(squared final-position error)/d(particle mass scale)"
+DEFAULT = ("symplectic_euler", "the particle/spring Scene default (jaxpba.Scene.create(integrator=...))")
+
+
+def _stable_fn(scene, st, T, method, L):
+    x0 = st.x
+    integ = _integ(method)
+
+    def frames(dt, steps, save_every):
+        return simulate(scene, st, dt, steps, integrator=integ, save_every=save_every,
+                        save=lambda s: jnp.max(jnp.linalg.norm(s.x - x0, axis=-1))).frames
+    return rollout_criterion(frames, T, BOUND * L)
+
+
+def _grad(scene, st, T, dt, method, ref):
+    steps = int(round(T / dt))
+    dt = T / steps
+    integ = _integ(method)
+    ref = jnp.asarray(ref)
+
+    def loss(p):
+        sc = scene.replace(mass=scene.mass * p)
+        x = simulate(sc, st, dt, steps, integrator=integ, save_every=steps).final.x
+        return jnp.sum((x - ref) ** 2)
+    return gradient_cost(loss, 1.0)
 
 
 def write_outputs(results, stem="integrators", title="Work-precision: integrators"):
@@ -86,24 +133,43 @@ def write_outputs(results, stem="integrators", title="Work-precision: integrator
 
 def main(argv):
     ap = argparse.ArgumentParser(prog="python -m jaxpba.bench integrators")
-    ap.add_argument("--quick", action="store_true", help="fewer step sizes")
+    ap.add_argument("--quick", action="store_true", help="fewer step sizes, a coarse stability bisection")
+    ap.add_argument("--no-stability", action="store_true", help="skip the largest-stable-step bisection")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient cost")
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     sweeps = {"damped_oscillator": [0.1, 0.03, 0.01, 0.003, 0.001],
-              "spring_chain": [3e-3, 1e-3, 3e-4, 1e-4]}
+              "spring_chain": [3e-3, 1e-3, 3e-4, 1e-4, 3e-5]}
+    hi = {"damped_oscillator": 4.0, "spring_chain": 0.5}
     if a.quick:
         sweeps = {k: v[1:-1] if len(v) > 3 else v for k, v in sweeps.items()}
-    results = []
+    results, summaries = [], []
     for prob, make in PROBLEMS.items():
         log(f"integrators: {prob} reference")
         scene, st, T, ref = make()
         for method in METHODS:
+            recs = []
             for dt in sweeps[prob]:
                 log(f"integrators: {prob} {method} dt={dt}")
                 with np.errstate(all="ignore"):
-                    wall, out, steps, dt = _run(scene, st, T, dt, method)
+                    wall, out, steps, dt, comp = _run(scene, st, T, dt, method)
                     err = float(np.abs(out - ref).max())
-                results.append({"problem": prob, "method": method, "dt": dt, "steps": steps,
-                                "error_m": err if np.isfinite(err) else float("inf"), "wall_s": wall})
+                recs.append({"problem": prob, "method": method, "dt": dt, "steps": steps,
+                             "error_m": err if np.isfinite(err) else float("inf"), "wall_s": wall, "compile_s": comp})
+            results += recs
+            summ = {"kind": "method_summary", "problem": prob, "method": method,
+                    "compile_s": float(np.median([r["compile_s"] for r in recs])),
+                    "step_s": float(np.median([r["wall_s"] / r["steps"] for r in recs])),
+                    "stable_dt_estimate": float(scene.stable_dt(_integ(method)))}
+            if not a.no_stability:
+                summ.update(dt_max_from_sweep(_stable_fn(scene, st, T, method, LENGTH[prob]), recs, hi[prob],
+                                              error_key="error_m", rtol=0.1 if a.quick else 0.02))
+                log(f"integrators: {prob} {method} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
+            if not a.no_grad and prob == GRADIENT_PROBLEM and method != "implicit_euler":
+                dtg = sweeps[prob][len(sweeps[prob]) // 2]
+                summ.update(_grad(scene, st, T, dtg, method, ref), grad_dt=dtg)
+            summaries.append(summ)
     files = write_outputs(results)
-    return report("integrators", results, files=files)
+    return report("integrators", results, files=files, method_summaries=summaries, problems=PROBLEM_TEXT,
+                  stability_criterion=STABILITY, gradient=GRADIENT + f" on {GRADIENT_PROBLEM}; not for implicit_euler (its Newton/CG loop)",
+                  default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})

@@ -48,7 +48,11 @@ _TIME_KEYS = (("wall_s", 1.0), ("time_s", 1.0), ("seconds", 1.0), ("wall_time_s"
               ("elapsed_s", 1.0), ("best_s", 1.0), ("wall_ms", 1e-3), ("time_ms", 1e-3), ("ms", 1e-3))
 # options that shrink the parts of a family benchmark the report does not use (throughput
 # and step-cost sections); dropped again if the family's command line does not know them
-EXTRA_ARGS = {"rigid": ["--bodies", "16", "--steps", "20"], "fem": ["--sizes", "2", "--steps", "2"]}
+EXTRA_ARGS = {"rigid": ["--bodies", "16", "--steps", "20"], "fem": ["--skip-step", "--skip-cloth"],
+              "fluids": ["--skip-throughput"]}
+# document-level keys a family may give: problem descriptions, the stability criterion, what
+# the gradient cost differentiates, and its default integrator ({"method", "where"})
+META_KEYS = ("problems", "stability_criterion", "gradient", "default_integrator")
 _PROBLEM_KEYS = ("problem", "case", "scene", "test", "setup", "benchmark_case")
 
 
@@ -121,7 +125,8 @@ def normalise(family: str, doc: Dict[str, Any]) -> List[Dict[str, Any]]:
                     "method": str(r[mk]) if mk else "default", "step_key": None, "step": None,
                     "_steps": {k: _num(r[k]) for k in _STEP_KEYS if _num(r.get(k)) is not None},
                     "error": abs(err) if math.isfinite(err) else float("inf"),
-                    "error_key": ek, "wall_s": _num(r[tk[0]]) * tk[1]})
+                    "error_key": ek, "wall_s": _num(r[tk[0]]) * tk[1],
+                    **({"compile_s": _num(r["compile_s"])} if _num(r.get("compile_s")) is not None else {})})
     groups: Dict[tuple, List[Dict[str, Any]]] = {}
     for r in out:
         groups.setdefault((r["problem"], r["method"]), []).append(r)
@@ -131,14 +136,52 @@ def normalise(family: str, doc: Dict[str, Any]) -> List[Dict[str, Any]]:
         # "steps" follows from dt when dt varies too; list it only when it is the sole variable
         shown = [k for k in varying if not (k == "steps" and len(varying) > 1)]
         key = (varying or keys or [None])[0]
+        # several variables moving together (a grid refined at a fixed Courant number: n up,
+        # dt down) are one sweep: a line through it, and an order in its step
+        tied = len(shown) > 1 and _monotone_together(recs, shown)
         for r in recs:
             r["step_key"] = key
             r["step"] = r["_steps"].get(key) if key else None
             r["setting"] = {k: r["_steps"][k] for k in (shown or ([key] if key else []))}
-            r["single_variable"] = len(shown) <= 1
+            r["single_variable"] = len(shown) <= 1 or tied
     for r in out:
         r.pop("_steps")
     return out
+
+
+def _monotone_together(recs, keys) -> bool:
+    """True when ordering ``recs`` by the first key orders every other key monotonically
+    (and no value repeats)."""
+    rs = sorted(recs, key=lambda r: r["_steps"][keys[0]])
+    for k in keys:
+        v = [r["_steps"][k] for r in rs]
+        if len(set(v)) != len(v):
+            return False
+        d = np.sign(np.diff(v))
+        if not (np.all(d > 0) or np.all(d < 0)):
+            return False
+    return True
+
+
+def summaries(family: str, doc: Dict[str, Any]) -> List[Dict[str, Any]]:
+    """Per-method summary records (``kind == "method_summary"``: largest stable step,
+    compile time, gradient cost, ...) of a family document, as ``{family, problem, method,
+    ...}``."""
+    out = []
+    for r in doc.get("method_summaries", []) or []:
+        if not isinstance(r, dict):
+            continue
+        mk = next((k for k in _METHOD_KEYS if k in r and isinstance(r[k], (str, int))), None)
+        pk = next((k for k in _PROBLEM_KEYS if k in r and isinstance(r[k], str)), None)
+        rec = {k: v for k, v in r.items() if k not in ("kind", mk, pk)}
+        out.append({"family": family, "problem": r[pk] if pk else family, "method": str(r[mk]) if mk else "default",
+                    **rec})
+    return out
+
+
+def meta(doc: Dict[str, Any]) -> Dict[str, Any]:
+    """The family document's descriptive keys (:data:`META_KEYS`)."""
+    return {k: doc[k] for k in META_KEYS if k in doc}
 
 
 # ------------------------------------------------------------------ analysis
@@ -198,18 +241,47 @@ def cost_per_digit(recs) -> Optional[float]:
     return float(10 ** slope)
 
 
+ORDER_MIN_SLOPE = 0.5
+
+
+def asymptotic_points(pts):
+    """The part of a sweep ``[(step, error)]`` in the asymptotic range: sorted by step, coarse
+    points are dropped while the error falls slower than ``step**ORDER_MIN_SLOPE`` to the
+    next point (saturated: e.g. an angle error near pi), and then the plateau's last point;
+    fine points likewise once the error stops falling (the reference's or round-off floor)."""
+    pts = sorted(pts, reverse=True)
+
+    def slope(a, b):
+        return (math.log(a[1]) - math.log(b[1])) / (math.log(a[0]) - math.log(b[0]))
+    n = len(pts)
+    while len(pts) >= 2 and slope(pts[0], pts[1]) < ORDER_MIN_SLOPE:
+        pts = pts[1:]
+    if len(pts) < n:        # the plateau's last point is still on the plateau
+        pts = pts[1:]
+    n = len(pts)
+    while len(pts) >= 2 and slope(pts[-2], pts[-1]) < ORDER_MIN_SLOPE:
+        pts = pts[:-1]
+    if len(pts) < n:        # and the floor's first point on the floor
+        pts = pts[:-1]
+    return pts
+
+
 def observed_order(recs) -> Optional[float]:
-    """Slope of log error against log step over the sweep (dt-like steps only)."""
+    """Slope of log error against log step (dt-like steps only), fitted over the sweep's
+    asymptotic range (:func:`asymptotic_points`); None with fewer than two points there."""
     pts = [(r["step"], r["error"]) for r in recs if r["step"] and r["step"] > 0 and math.isfinite(r["error"])
            and r["error"] > 0 and (r["step_key"] or "").startswith(("dt", "h", "step", "dx"))
            and r.get("single_variable", True)]
+    pts = asymptotic_points(pts)
     if len(pts) < 2 or np.ptp(np.log10([p[0] for p in pts])) < 0.2:
         return None
     return float(np.polyfit(np.log10([p[0] for p in pts]), np.log10([p[1] for p in pts]), 1)[0])
 
 
-def analyse(recs) -> Dict[str, Any]:
-    """Answer rows and per-method summaries for one (family, problem)."""
+def analyse(recs, summ: Optional[Dict[str, Dict[str, Any]]] = None) -> Dict[str, Any]:
+    """Answer rows and per-method summaries for one (family, problem); ``summ``: the
+    family's method summaries by method (largest stable step, compile, gradient)."""
+    summ = summ or {}
     rows = []
     for tgt in targets_for(recs):
         a = fastest(recs, tgt)
@@ -226,10 +298,20 @@ def analyse(recs) -> Dict[str, Any]:
         rm = [r for r in recs if r["method"] == m]
         fin = [r for r in rm if math.isfinite(r["error"])]
         best = min(fin, key=lambda r: r["error"]) if fin else None
-        methods.append({"method": m, "runs": len(rm), "diverged": len(rm) - len(fin),
-                        "best_error": best["error"] if best else None, "best_step": _fmt_step(best) if best else None,
-                        "best_wall_s": best["wall_s"] if best else None,
-                        "cost_per_digit": cost_per_digit(rm), "order": observed_order(rm)})
+        sm = summ.get(m, {})
+        comp = [r["compile_s"] for r in rm if r.get("compile_s") is not None]
+        row = {"method": m, "runs": len(rm), "diverged": len(rm) - len(fin),
+               "best_error": best["error"] if best else None, "best_step": _fmt_step(best) if best else None,
+               "best_wall_s": best["wall_s"] if best else None,
+               "cost_per_digit": cost_per_digit(rm), "order": observed_order(rm),
+               "compile_s": sm.get("compile_s", float(np.median(comp)) if comp else None)}
+        for k in ("dt_max", "dt_unstable", "bounded", "stable_dt_estimate", "step_s", "grad_ratio", "grad_s",
+                  "forward_s", "grad_compile_s", "grad_error", "grad_dt", "evaluations"):
+            if k in sm:
+                row[k] = sm[k]
+        if row.get("dt_max") and row.get("step_s"):
+            row["sim_rate_at_dt_max"] = row["dt_max"] / row["step_s"]  # simulated s per wall s
+        methods.append(row)
     return {"rows": rows, "methods": methods}
 
 
@@ -360,7 +442,95 @@ def _t(v):
     return f"{v * 1e3:.3g} ms" if v < 1 else f"{v:.3g} s"
 
 
-def _page(groups, analyses, status, charts, env, quick, elapsed, when) -> str:
+# the reasoning behind each family's default, independent of the run; the numbers follow
+# it on the page, taken from the run (see :func:`_why_default`)
+WHY = {
+    "integrators": "Symplectic Euler costs one force evaluation per step, like explicit Euler, but it is "
+                   "symplectic: its energy error stays bounded instead of growing, so its stable step is set by "
+                   "the stiffest spring (about 2/omega) rather than by the damping. RK4 and Verlet are more "
+                   "accurate per step, but animation runs at the largest step that is stable, where first order "
+                   "is enough and the cheapest stable simulated second wins.",
+    "rigid": "The implicit midpoint rule conserves the kinetic energy and both angular momenta of a free "
+             "body exactly (a quadratic-invariant-preserving, second-order method), so a spinning body neither "
+             "gains energy nor drifts off its momentum at any step size; the explicit methods either gain "
+             "energy (explicit Euler) or lose the body-frame momentum near the unstable axis.",
+    "fem": "FEM meshes are particle scenes, so they inherit the particle default. At animation resolutions "
+           "symplectic Euler's cheap steps beat the implicit solver's Newton/CG steps wherever the stable step "
+           "is acceptable; FEMImplicitEuler is the choice once the mesh is stiff or fine enough that the "
+           "explicit limit is too small (its stable step is unbounded, at heavy damping).",
+    "fluids": "Grid fluids are limited by the Courant number and by spatial error, not by the time "
+              "integrator: with the limiter-stabilised van Leer advection explicit Euler is stable at Courant "
+              "numbers near the limit and the error is dominated by the grid, so a more accurate integrator "
+              "buys little at a higher cost per step.",
+}
+
+
+def _s(v):
+    return "-" if v is None else f"{v:.3g} s"
+
+
+def _dtmax(m) -> str:
+    if "dt_max" not in m:
+        return "-"
+    if m["dt_max"] is None:
+        return f"< {m.get('dt_unstable'):.3g} s (unstable at the lower end)"
+    if m.get("bounded") is False:
+        return f">= {m['dt_max']:.3g} s (stable at every dt tried)"
+    return f"{m['dt_max']:.3g} s"
+
+
+def _grad(m) -> str:
+    if m.get("grad_ratio") is not None:
+        return f"{m['grad_ratio']:.2g}x ({_t(m.get('grad_s'))})"
+    if m.get("grad_error"):
+        return "n/a (" + m["grad_error"].split(":")[0] + ")"
+    return "-"
+
+
+def _why_default(fam, meta_, analyses) -> List[str]:
+    """The paragraph on the family's default integrator: the reasoning (:data:`WHY`) and
+    the run's numbers for it beside the other methods, per problem."""
+    d = (meta_ or {}).get("default_integrator") or {}
+    dm = d.get("method")
+    if not dm:
+        return []
+    out = [f"**Why `{dm}` is the default** ({d.get('where', 'family default')}). " + WHY.get(fam, "")]
+    for (f, prob), a in analyses.items():
+        if f != fam:
+            continue
+        ms = {m["method"]: m for m in a["methods"]}
+        me = next((m for k, m in ms.items() if k == dm or k.endswith("/" + dm)), None)
+        if me is None:
+            continue
+        others = [m for m in a["methods"] if m is not me]
+        bits = []
+        if me.get("order") is not None:
+            bits.append(f"fitted order {me['order']:.2f}")
+        if "dt_max" in me:
+            rel = [f"{m['method']} {_dtmax(m)}" for m in others if "dt_max" in m]
+            bits.append(f"largest stable step {_dtmax(me)}" + (f" (against {', '.join(rel)})" if rel else ""))
+        if me.get("sim_rate_at_dt_max"):
+            rates = [(m["method"], m["sim_rate_at_dt_max"]) for m in others if m.get("sim_rate_at_dt_max")
+                     and m.get("bounded") is not False]
+            best = max(rates, key=lambda x: x[1]) if rates else None
+            bits.append(f"at that step {me['sim_rate_at_dt_max']:.3g} simulated seconds per wall second"
+                        + (f" (best other bounded method: {best[0]}, {best[1]:.3g})" if best else ""))
+        if me.get("cost_per_digit") is not None:
+            cp = [(m["method"], m["cost_per_digit"]) for m in others if m.get("cost_per_digit") is not None]
+            bits.append(f"cost per digit {me['cost_per_digit']:.2g}x" +
+                        (f" (cheapest: {min(cp, key=lambda x: x[1])[0]} "
+                         f"{min(cp, key=lambda x: x[1])[1]:.2g}x)" if cp else ""))
+        wins = [r for r in a["rows"] if r["method"] == me["method"]]
+        if a["rows"]:
+            bits.append(f"fastest to {len(wins)} of the {len(a['rows'])} error targets" +
+                        (f" (coarsest: {a['rows'][0]['method']})" if a["rows"][0]["method"] else ""))
+        if bits:
+            out.append(f"On {prob}: " + "; ".join(bits) + ".")
+    return [" ".join(out), ""]
+
+
+def _page(groups, analyses, status, charts, env, quick, elapsed, when, metas=None) -> str:
+    metas = metas or {}
     L = ["# Accuracy against time", "",
          f"Generated by `python -m jaxpba.bench report{' --quick' if quick else ''}` on "
          f"{when} ({env.get('device')}, {env.get('cpu_count')} CPU cores, "
@@ -370,7 +540,19 @@ def _page(groups, analyses, status, charts, env, quick, elapsed, when) -> str:
          "For each problem: the fastest method and step size that reach a target error, and what the "
          "next digit costs (the time to reach target/10, as a multiple of the time to reach the target). "
          "Per method, *cost per digit* is the factor wall time grows by for each 10x smaller error, "
-         "fitted over its sweep; *order* is the fitted slope of log error against log step.", ""]
+         "fitted over its sweep; *order* is the fitted slope of log error against log step over the "
+         "sweep's asymptotic range (coarse points where the error has saturated and fine points at the "
+         "reference's floor are left out: consecutive points must gain at least "
+         f"{ORDER_MIN_SLOPE:g} in log error per log step).", "",
+         "*Largest stable dt* is found by bisection in log dt (to 2%; 10% with `--quick`) between a "
+         "stable and an unstable step, with dt traced so each power-of-two step count compiles once: a "
+         "rollout is stable when it stays finite and its energy or amplitude stays within the family's "
+         "stated bound over the problem's horizon (each rollout covers T to 2T). *Estimate* is the "
+         "scene's own `stable_dt` where it has one. *Sim rate* is the largest stable dt over the wall "
+         "time per step: simulated seconds per wall second at that step. *Compile* is the first call's "
+         "wall time minus the best run's (median over the sweep). *Gradient cost* is the wall time of "
+         "`jax.value_and_grad` of the error with respect to one physical parameter, over the forward "
+         "time of the same loss (both jitted; the family says which parameter).", ""]
     if OVERVIEW in charts.values():
         L += [f"![work-precision]({OVERVIEW})", ""]
     if analyses:
@@ -402,6 +584,14 @@ def _page(groups, analyses, status, charts, env, quick, elapsed, when) -> str:
         if not probs:
             continue
         L += [f"## {fam}", ""]
+        mt = metas.get(fam, {})
+        if mt.get("stability_criterion"):
+            L += [f"Stability criterion: {mt['stability_criterion']}."]
+        if mt.get("gradient"):
+            L += [f"Gradient cost: {mt['gradient']}."]
+        if mt.get("stability_criterion") or mt.get("gradient"):
+            L.append("")
+        L += _why_default(fam, mt, analyses)
         for key in probs:
             prob = key[1]
             a = analyses[key]
@@ -410,6 +600,9 @@ def _page(groups, analyses, status, charts, env, quick, elapsed, when) -> str:
             if key in charts:
                 L += [f"![{_title(fam, prob)}]({charts[key]})", ""]
             unit = _unit(groups[key][0]["error_key"])
+            desc = (mt.get("problems") or {}).get(prob)
+            if desc:
+                L += [desc, ""]
             L += [f"Error: `{groups[key][0]['error_key']}`" + (f" [{unit}]" if unit else "") + ".", "",
                   "| target error | fastest method | step | wall time | next digit: method, step | next digit costs |",
                   "|---|---|---|---|---|---|"]
@@ -419,26 +612,37 @@ def _page(groups, analyses, status, charts, env, quick, elapsed, when) -> str:
                 cost = "-" if r["next_digit_cost"] is None else f"{r['next_digit_cost']:.2g}x"
                 L.append(f"| {_e(r['target_error'])} | {r['method'] or 'none'} | {r['step'] or '-'} | "
                          f"{_t(r['wall_s'])} | {nd} | {cost} |")
-            L += ["", "| method | runs | diverged | best error (step, time) | cost per digit | order |",
-                  "|---|---|---|---|---|---|"]
+            L += ["", "| method | runs | diverged | best error (step, time) | cost per digit | order "
+                  "| largest stable dt | estimate | sim rate | compile | gradient cost |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
             for m in a["methods"]:
                 cpd = "-" if m["cost_per_digit"] is None else f"{m['cost_per_digit']:.2g}x"
                 order = "-" if m["order"] is None else f"{m['order']:.2f}"
+                est = m.get("stable_dt_estimate")
+                est = "-" if est is None else ("none (implicit)" if not math.isfinite(est) else f"{est:.3g} s")
+                rate = "-" if m.get("sim_rate_at_dt_max") is None else f"{m['sim_rate_at_dt_max']:.3g}"
                 L.append(f"| {m['method']} | {m['runs']} | {m['diverged']} | {_e(m['best_error'])} "
-                         f"({m['best_step'] or '-'}, {_t(m['best_wall_s'])}) | {cpd} | {order} |")
+                         f"({m['best_step'] or '-'}, {_t(m['best_wall_s'])}) | {cpd} | {order} | {_dtmax(m)} | "
+                         f"{est} | {rate} | {_s(m.get('compile_s'))} | {_grad(m)} |")
             L.append("")
     return "\n".join(L) + "\n"
 
 
 def build(records: List[Dict[str, Any]], status: Dict[str, Dict[str, Any]], out: Path, *, quick: bool,
-          env: Dict[str, Any], elapsed: float, when: Optional[str] = None):
-    """Write the page, charts and ``results.json`` for normalised ``records``; returns
-    (answers, files)."""
+          env: Dict[str, Any], elapsed: float, when: Optional[str] = None,
+          method_summaries: Optional[List[Dict[str, Any]]] = None, metas: Optional[Dict[str, Dict]] = None):
+    """Write the page, charts and ``results.json`` for normalised ``records`` (with the
+    families' ``method_summaries`` and descriptive ``metas`` by family); returns (answers, files)."""
     out.mkdir(parents=True, exist_ok=True)
+    method_summaries = list(method_summaries or [])
+    metas = dict(metas or {})
     groups: Dict[tuple, List[Dict[str, Any]]] = {}
     for r in records:
         groups.setdefault((r["family"], r["problem"]), []).append(r)
-    analyses = {k: analyse(v) for k, v in groups.items()}
+    by_key: Dict[tuple, Dict[str, Dict[str, Any]]] = {}
+    for m in method_summaries:
+        by_key.setdefault((m["family"], m["problem"]), {})[m["method"]] = m
+    analyses = {k: analyse(v, by_key.get(k)) for k, v in groups.items()}
     try:
         charts = _charts(groups, out)
     except ImportError:
@@ -446,10 +650,10 @@ def build(records: List[Dict[str, Any]], status: Dict[str, Dict[str, Any]], out:
         charts = {}
     page = out / PAGE
     when = when or time.strftime("%Y-%m-%d %H:%M %Z")
-    page.write_text(_page(groups, analyses, status, charts, env, quick, elapsed, when))
+    page.write_text(_page(groups, analyses, status, charts, env, quick, elapsed, when, metas))
     res = out / "results.json"
     res.write_text(json.dumps({"environment": env, "quick": quick, "elapsed_s": elapsed, "generated": when,
-                               "status": status,
+                               "status": status, "metas": metas, "method_summaries": method_summaries,
                                "records": records},
                               indent=1, default=float))
     answers = []
@@ -477,16 +681,22 @@ def main(argv):
         for r in recs:
             r["error"] = float(r["error"])
         status = {k: v for k, v in saved["status"].items() if k in a.families}
+        sums = [m for m in saved.get("method_summaries", []) if m["family"] in a.families]
+        metas = {k: v for k, v in saved.get("metas", {}).items() if k in a.families}
         answers, files = build(recs, status, out, quick=saved.get("quick", a.quick),
-                               env=saved.get("environment", environment()), elapsed=saved.get("elapsed_s", 0.0), when=saved.get("generated"))
+                               env=saved.get("environment", environment()), elapsed=saved.get("elapsed_s", 0.0),
+                               when=saved.get("generated"), method_summaries=sums, metas=metas)
         return report("report", answers, files=files, families=status)
-    records, status = [], {}
+    records, status, sums, metas = [], {}, [], {}
     with tempfile.TemporaryDirectory(prefix="jaxpba_report_") as tmp:
         for fam in a.families:
             log(f"report: running family {fam}{' (quick)' if a.quick else ''}")
             st = run_family(fam, a.quick, Path(tmp))
             if st["status"] == "ok":
-                recs = normalise(fam, st.pop("doc"))
+                doc = st.pop("doc")
+                recs = normalise(fam, doc)
+                sums += summaries(fam, doc)
+                metas[fam] = meta(doc)
                 if recs:
                     st["records"] = len(recs)
                     records += recs
@@ -497,6 +707,7 @@ def main(argv):
                 log(f"report: skipping {fam}: {st.get('reason')}")
             status[fam] = st
     env = environment()  # after the families ran (they may switch on float64)
-    answers, files = build(records, status, out, quick=a.quick, env=env, elapsed=time.perf_counter() - t0)
+    answers, files = build(records, status, out, quick=a.quick, env=env, elapsed=time.perf_counter() - t0,
+                           method_summaries=sums, metas=metas)
     log(f"report: wrote {files[0]}")
     return report("report", answers, files=files, families=status)

@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import simulate
-from .common import best_time, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
+from .stability import dt_max_from_sweep, rollout_criterion
+from .common import best_time, compile_and_run, gradient_cost, log, out_dir, report, loglog_rows, save_figure, subplots, write_json, write_markdown
 
 METHODS = ("implicit_midpoint", "symplectic_euler", "explicit_euler", "implicit_euler", "rk4",
            "explicit_gyroscopic")
@@ -52,24 +53,69 @@ def _errors(scene, out, ref):
     return {k: (v if np.isfinite(v) else None) for k, v in e.items()}
 
 
-def work_precision(dts):
+PROBLEM = "torque_free_top"
+PROBLEM_TEXT = {PROBLEM: "A torque-free asymmetric rigid body, I0 = diag(1, 2, 3) kg m^2, spun at omega0 = "
+                         "(1, 6, 2) rad/s, close to the unstable middle axis, so it flips over; T = 10 s, float64. "
+                         "Error: orientation angle at T between the run and an RK4 reference at dt = 1e-4 s [rad] "
+                         "(RK4 at dt = 2e-4 s differs from it by the reference-check figure in rigid.json)."}
+BOUND = 2.0
+STABILITY = f"finite, and kinetic energy never above {BOUND:g}x its initial value within the horizon (it is conserved exactly)"
+GRADIENT = "d(squared error of the rotated body axes at T)/d(inertia scale), at dt = 0.01 s"
+DEFAULT = ("implicit_midpoint", "the RigidScene default (jaxpba.rigid.RigidScene.create(integrator=...))")
+
+
+def _stable_fn(scene, s0, method):
+    ke0 = float(scene.kinetic_energy(s0)[0])
+
+    def frames(dt, steps, save_every):
+        return simulate(scene, s0, dt, steps, integrator=method, save_every=save_every,
+                        save=lambda s: scene.kinetic_energy(s)[0] / ke0).frames
+    return rollout_criterion(frames, T, BOUND)
+
+
+def _grad(scene, s0, ref, method, dt=0.01):
+    from ..rigid import quat
+    steps = int(round(T / dt))
+    axes = [jnp.eye(3, dtype=jnp.float64)[i][None] for i in range(3)]
+    target = [quat.rotate(ref.q, e) for e in axes]
+
+    def loss(p):
+        out = simulate(scene.replace(inertia=scene.inertia * p), s0, dt, steps, integrator=method,
+                       save_every=steps).final
+        return sum(jnp.sum((quat.rotate(out.q, e) - t) ** 2) for e, t in zip(axes, target))
+    return gradient_cost(loss, 1.0)
+
+
+def work_precision(dts, *, stability=True, grad=True, rtol=0.02):
     scene, s0 = _top()
     log("rigid: reference (rk4, dt=1e-4)")
     f, _ = _rollout(scene, s0, 1e-4, "rk4")
     ref = jax.block_until_ready(f(scene, s0))
     f2, _ = _rollout(scene, s0, 2e-4, "rk4")            # reference error estimate (~ its own)
     ref_check = _errors(scene, f2(scene, s0), ref)
-    results = []
+    results, summaries = [], []
     for method in METHODS:
+        recs = []
         for dt in dts:
             f, steps = _rollout(scene, s0, dt, method)
             with np.errstate(all="ignore"):
-                compile_s, wall, out = best_time(f, scene, s0, repeats=5, min_time=0.2)
+                compile_s, wall, out = compile_and_run(f, scene, s0, repeats=5, min_time=0.2)
                 err = _errors(scene, out, ref)
             log(f"rigid: {method} dt={dt} wall={wall:.4f}s err={err['orientation_rad']}")
-            results.append({"kind": "work_precision", "method": method, "dt": dt, "steps": steps,
-                            "wall_s": wall, "compile_s": compile_s, **err})
-    return results, ref_check
+            recs.append({"kind": "work_precision", "problem": PROBLEM, "method": method, "dt": dt, "steps": steps,
+                         "wall_s": wall, "compile_s": compile_s, **err})
+        results += recs
+        summ = {"kind": "method_summary", "problem": PROBLEM, "method": method,
+                "compile_s": float(np.median([r["compile_s"] for r in recs])),
+                "step_s": float(np.median([r["wall_s"] / r["steps"] for r in recs]))}
+        if stability:
+            summ.update(dt_max_from_sweep(_stable_fn(scene, s0, method), recs, 2.0, error_key="orientation_rad",
+                                          rtol=rtol))
+            log(f"rigid: {method} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
+        if grad and method != "implicit_euler":
+            summ.update(_grad(scene, s0, ref, method), grad_dt=0.01)
+        summaries.append(summ)
+    return results, ref_check, summaries
 
 
 def _write(results, ensemble, ref_check):
@@ -145,12 +191,18 @@ def main(argv):
     ap.add_argument("--quick", action="store_true", help="fewer step sizes")
     ap.add_argument("--bodies", type=int, default=1024)
     ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--no-stability", action="store_true", help="skip the largest-stable-step bisection")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient cost")
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    dts = [0.05, 0.02, 0.01, 0.005, 0.002, 0.001]
+    dts = [0.05, 0.02, 0.01, 0.005, 0.002, 0.001, 5e-4, 2e-4]
     if a.quick:
-        dts = [0.02, 0.005]
-    results, ref_check = work_precision(dts)
+        dts = [0.02, 0.005, 0.001]
+    results, ref_check, summaries = work_precision(dts, stability=not a.no_stability, grad=not a.no_grad,
+                                                   rtol=0.1 if a.quick else 0.02)
     ens = ensemble(a.bodies, a.steps)
     files = _write(results, ens, ref_check)
-    return report("rigid", results + ens, files=files, reference_check=ref_check)
+    return report("rigid", results + ens, files=files, reference_check=ref_check, method_summaries=summaries,
+                  problems=PROBLEM_TEXT, stability_criterion=STABILITY,
+                  gradient=GRADIENT + "; not for implicit_euler (its Newton loop)",
+                  default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})
