@@ -57,7 +57,7 @@ def test_bisect_dt_finds_symplectic_euler_limit_on_harmonic_oscillator():
         return jax.lax.scan(body, (one, 0 * one), None, length=steps)[1][::save_every]
     stable = stability.rollout_criterion(frames, 50.0, 10.0)
     res = stability.bisect_dt(stable, 0.01, 5.0, rtol=0.005)
-    assert res["bounded"] and 0.95 * (2 / w) < res["dt_max"] <= 2 / w < res["dt_unstable"]
+    assert res["bounded"] and 0.95 * (2 / w) < res["dt_max"] < res["dt_unstable"] <= 1.01 * (2 / w)
     assert stable(0.9 * 2 / w) and not stable(1.05 * 2 / w)
 
 

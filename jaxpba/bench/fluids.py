@@ -106,7 +106,9 @@ PROBLEM_TEXT = {PROBLEM: "Periodic 2D Taylor-Green vortex on [0, 2 pi)^2 (unit p
 STABILITY = (f"on the {STAB_N}^2 grid: finite, and the peak speed never above {BOUND:g}x its initial value within "
              "the horizon (the exact flow only decays)")
 GRADIENT = f"d(squared velocity error at t = 0.5)/d(viscosity scale), {STAB_N}^2 grid"
-DEFAULT = ("explicit_euler", "the FluidScene default (advection van_leer), jaxpba.fluids.FluidScene.create(...)")
+# value-and-grad through the projection compiles for tens of seconds: the default scheme only
+GRAD_SCHEMES = ("van_leer/explicit_euler",)
+DEFAULT = ("van_leer/explicit_euler", "the FluidScene defaults: advection van_leer, integrator explicit_euler")
 
 
 def _tg(n, adv):
@@ -164,7 +166,7 @@ def work_precision(ns, T=0.5, *, stability=True, grad=True, rtol=0.02):
                 summ.update(dt_max_from_sweep(_stable_fn(s, st, integ, T), [r for r in mine if r["n"] == STAB_N] or
                                               [{"dt": 0.1 * s.boundary.step[0], "error": 0.0}], 2.0, rtol=rtol))
                 log(f"fluids: {adv}/{integ} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
-            if grad:
+            if grad and f"{adv}/{integ}" in GRAD_SCHEMES:
                 dt = min(COURANT * s.boundary.step[0], 0.9 * summ["stable_dt_estimate"])
                 steps = max(1, int(round(T / dt)))
                 summ.update(_grad(s, st, integ, T / steps, steps, T), grad_dt=T / steps)
@@ -237,5 +239,6 @@ def main(argv=None):
     files = _write_outputs(wp, orders, results)
     return report("fluids", results, files, work_precision=wp, fitted_spatial_order=orders,
                   peak_rss_mb=peak_rss_mb(), method_summaries=summaries, problems=PROBLEM_TEXT,
-                  stability_criterion=STABILITY, gradient=GRADIENT + " (every scheme)",
+                  stability_criterion=STABILITY,
+                  gradient=GRADIENT + f"; for {', '.join(GRAD_SCHEMES)} only (its compile takes tens of seconds)",
                   default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})

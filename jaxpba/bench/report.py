@@ -15,8 +15,16 @@ A family benchmark's ``main(argv)`` returns the usual JSON document whose result
 records carry a method (``method``/``integrator``/``scheme``/``solver``), a step size
 (``dt``/``h``/``n``/...), an error (a key starting or ending with ``error``) and a
 wall time (``wall_s``/``time_s``/``wall_ms``/...); :func:`normalise` reads those.
-``--quick`` passes ``--quick`` to each family (small sweeps). ``--from-json`` re-renders
-the page from a saved ``results.json`` without running anything.
+``--quick`` passes ``--quick`` to each family (small sweeps, coarse bisection);
+``--no-grad`` / ``--no-stability`` skip the gradient costs / stable-step bisections.
+``--from-json`` re-renders the page from a saved ``results.json`` without running anything.
+
+Besides work-precision records, a family document may carry ``method_summaries``
+(records ``{"kind": "method_summary", problem, method, dt_max, dt_unstable, bounded,
+stable_dt_estimate, step_s, compile_s, grad_ratio, grad_s, forward_s, ...}``, see
+:mod:`jaxpba.bench.stability` and :func:`jaxpba.bench.common.gradient_cost`) and the
+descriptive keys of :data:`META_KEYS`; the page shows them beside each method and in a
+paragraph per family on why its default integrator is the default.
 """
 from __future__ import annotations
 
@@ -328,8 +336,9 @@ def _call_main(mod, tries):
     raise RuntimeError("unreachable")
 
 
-def run_family(name: str, quick: bool, bench_out: Path) -> Dict[str, Any]:
-    """Import and run ``jaxpba.bench.<name>``; returns ``{status, reason, doc, seconds}``."""
+def run_family(name: str, quick: bool, bench_out: Path, options=()) -> Dict[str, Any]:
+    """Import and run ``jaxpba.bench.<name>`` (``options``: more command-line flags, e.g.
+    ``--no-grad``); returns ``{status, reason, doc, seconds}``."""
     modname = f"jaxpba.bench.{name}"
     try:
         mod = importlib.import_module(modname)
@@ -341,8 +350,9 @@ def run_family(name: str, quick: bool, bench_out: Path) -> Dict[str, Any]:
         return {"status": "failed", "reason": f"import failed: {type(e).__name__}: {e}"}
     if not hasattr(mod, "main"):
         return {"status": "failed", "reason": f"{modname} has no main(argv)"}
-    extra = EXTRA_ARGS.get(name, [])
-    tries = [["--quick"] + extra, ["--quick"], []] if quick else [extra, []]
+    extra = EXTRA_ARGS.get(name, []) + list(options)
+    tries = [["--quick"] + extra, ["--quick"] + list(options), ["--quick"], []] if quick else \
+        [extra, list(options), []]
     tries = [t for k, t in enumerate(tries) if t not in tries[:k]]
     old = os.environ.get("JAXPBA_BENCH_OUT")
     os.environ["JAXPBA_BENCH_OUT"] = str(bench_out / name)
@@ -672,6 +682,8 @@ def main(argv):
     ap.add_argument("--out", default="docs/report", help="folder for the page and charts (default docs/report)")
     ap.add_argument("--families", nargs="+", default=list(FAMILIES), help=f"subset of {FAMILIES}")
     ap.add_argument("--from-json", default=None, help="re-render from a results.json written earlier")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient costs (passed to each family)")
+    ap.add_argument("--no-stability", action="store_true", help="skip the stable-step bisections")
     a = ap.parse_args(argv)
     out = Path(a.out)
     t0 = time.perf_counter()
@@ -691,7 +703,8 @@ def main(argv):
     with tempfile.TemporaryDirectory(prefix="jaxpba_report_") as tmp:
         for fam in a.families:
             log(f"report: running family {fam}{' (quick)' if a.quick else ''}")
-            st = run_family(fam, a.quick, Path(tmp))
+            st = run_family(fam, a.quick, Path(tmp),
+                            options=(["--no-grad"] if a.no_grad else []) + (["--no-stability"] if a.no_stability else []))
             if st["status"] == "ok":
                 doc = st.pop("doc")
                 recs = normalise(fam, doc)

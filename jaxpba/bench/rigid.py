@@ -61,6 +61,9 @@ PROBLEM_TEXT = {PROBLEM: "A torque-free asymmetric rigid body, I0 = diag(1, 2, 3
 BOUND = 2.0
 STABILITY = f"finite, and kinetic energy never above {BOUND:g}x its initial value within the horizon (it is conserved exactly)"
 GRADIENT = "d(squared error of the rotated body axes at T)/d(inertia scale), at dt = 0.01 s"
+# value-and-grad of a 1000-step rigid rollout compiles for ~10 s a method: the default and
+# one explicit method only
+GRAD_METHODS = ("implicit_midpoint", "symplectic_euler")
 DEFAULT = ("implicit_midpoint", "the RigidScene default (jaxpba.rigid.RigidScene.create(integrator=...))")
 
 
@@ -96,7 +99,9 @@ def work_precision(dts, *, stability=True, grad=True, rtol=0.02):
     results, summaries = [], []
     for method in METHODS:
         recs = []
-        for dt in dts:
+        # implicit Euler's Newton step is ~10x the others' and its error saturates (it damps the
+        # spin): its finest steps would cost most of the run for nothing
+        for dt in [d for d in dts if method != "implicit_euler" or d >= 1e-3 or d == max(dts)]:
             f, steps = _rollout(scene, s0, dt, method)
             with np.errstate(all="ignore"):
                 compile_s, wall, out = compile_and_run(f, scene, s0, repeats=5, min_time=0.2)
@@ -112,7 +117,7 @@ def work_precision(dts, *, stability=True, grad=True, rtol=0.02):
             summ.update(dt_max_from_sweep(_stable_fn(scene, s0, method), recs, 2.0, error_key="orientation_rad",
                                           rtol=rtol))
             log(f"rigid: {method} dt_max={summ['dt_max']} ({summ['evaluations']} rollouts)")
-        if grad and method != "implicit_euler":
+        if grad and method in GRAD_METHODS:
             summ.update(_grad(scene, s0, ref, method), grad_dt=0.01)
         summaries.append(summ)
     return results, ref_check, summaries
@@ -204,5 +209,5 @@ def main(argv):
     files = _write(results, ens, ref_check)
     return report("rigid", results + ens, files=files, reference_check=ref_check, method_summaries=summaries,
                   problems=PROBLEM_TEXT, stability_criterion=STABILITY,
-                  gradient=GRADIENT + "; not for implicit_euler (its Newton loop)",
+                  gradient=GRADIENT + f"; for {' and '.join(GRAD_METHODS)} only (each compiles for seconds)",
                   default_integrator={"method": DEFAULT[0], "where": DEFAULT[1]})
