@@ -61,9 +61,14 @@ def _domain(nd, size, domain):
         sz = np.broadcast_to(np.asarray(size, float), (nd,))
         V.check_positive("size", np.asarray(sz))
         return tuple((0.0, float(L)) for L in sz)
+    if size is not None:
+        raise ValueError("size: give size or domain, not both")
     domain = tuple(domain)
     if len(domain) != nd:
         raise ValueError(f"domain: expected {nd} (lo, hi) pairs, got {len(domain)}")
+    for a, d in enumerate(domain):
+        if np.shape(d) != (2,):
+            raise ValueError(f"domain[{a}]: expected a (lo, hi) pair, got {d!r}")
     V.check_positive("domain (hi - lo)", np.asarray([hi - lo for lo, hi in domain], float))
     return domain
 
@@ -108,7 +113,7 @@ def build_fields(shape, size=None, *, domain=None, bc="periodic", density=1.0, v
                  max_cfl=None, integrator="explicit_euler", solver_tol=None, solver_maxiter=200,
                  dtype=None) -> dict:
     """Validated keyword arguments for the FluidScene constructor (see ``FluidScene.create``)."""
-    dtype = jnp.dtype(dtype) if dtype is not None else jnp.result_type(float)
+    dtype = jnp.dtype(V.float_dtype(dtype=dtype)) if dtype is not None else jnp.result_type(float)
     shape = grid_shape(shape)
     nd = len(shape)
     grid = make_grid(shape, domain=_domain(nd, size, domain))
@@ -131,11 +136,12 @@ def build_fields(shape, size=None, *, domain=None, bc="periodic", density=1.0, v
     if viscosity_mode not in ("explicit", "implicit"):
         raise ValueError(f"viscosity_mode: must be 'explicit' or 'implicit', got {viscosity_mode!r}")
     integ = fint.resolve(integrator, stacklevel=5)
-    if max_cfl is not None and not (np.isfinite(max_cfl) and max_cfl > 0):
-        raise ValueError(f"max_cfl: must be finite and > 0, got {max_cfl}")
-    solver_maxiter = int(solver_maxiter)
-    if solver_maxiter < 1:
-        raise ValueError(f"solver_maxiter: must be >= 1, got {solver_maxiter}")
+    if max_cfl is not None:
+        V.check_scalar_positive("max_cfl", max_cfl)
+    if solver_tol is not None:
+        V.check_scalar_positive("solver_tol", solver_tol)
+    from ..simulate import check_count
+    solver_maxiter = check_count("solver_maxiter", solver_maxiter, 1)
 
     walls = wall_arrays(grid, kinds, wall_velocity, dtype)
     solid, face_solid = obstacle_arrays(grid, kinds, obstacle, obstacle_sdf)

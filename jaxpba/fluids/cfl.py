@@ -61,6 +61,8 @@ def component_speeds(scene, velocity=None, max_speed=None):
     ``max |u_k|``, and never below what the boundaries impose."""
     b = boundary_speeds(scene)
     if max_speed is not None:
+        if np.ndim(max_speed) != 0 or not (np.isfinite(max_speed) and max_speed >= 0):
+            raise ValueError(f"max_speed: must be a finite scalar >= 0, got {max_speed!r}")
         s = jnp.full((scene.ndim,), float(max_speed), b.dtype)
     elif velocity is not None:
         s = jnp.stack([jnp.max(jnp.abs(u)).astype(b.dtype) for u in velocity])

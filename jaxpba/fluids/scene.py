@@ -212,7 +212,7 @@ class FluidScene:
         if particles is not None:
             if isinstance(particles, MassiveParticles):
                 x, v = particles.x, particles.v
-            elif isinstance(particles, (tuple, list)):
+            elif isinstance(particles, (tuple, list)) and len(particles) == 2 and np.ndim(particles[0]) == 2:
                 x, v = particles
             else:
                 x, v = particles, jnp.zeros_like(jnp.asarray(particles))
@@ -222,6 +222,9 @@ class FluidScene:
             V.check_finite("particles.v", v)
             _check_inside("particles.x", x, self.domain)
             mp = MassiveParticles(x=jnp.asarray(x, dt_), v=jnp.asarray(v, dt_))
+        if V.shape_of(t) != ():
+            raise ValueError(f"t: must be a scalar time, got shape {V.shape_of(t)}")
+        V.check_finite("t", t)
         state = FluidState(velocity=velocity, scalars=sc, tracers=tr, particles=mp, t=jnp.asarray(t, dt_))
         self._check_effects(state)
         return state

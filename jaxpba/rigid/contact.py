@@ -158,6 +158,9 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
 
 
 def _material(name, restitution, friction, extra):
+    for nm, val in (("restitution", restitution), ("friction", friction)) + tuple(extra):
+        if V.shape_of(val) != ():
+            raise ValueError(f"{name}.{nm}: must be a scalar, got shape {V.shape_of(val)}")
     for nm, val in (("friction", friction),) + tuple(extra):
         V.check_finite(f"{name}.{nm}", val)
         V.check_nonnegative(f"{name}.{nm}", val)
@@ -204,8 +207,8 @@ class ImpulseContact:
         colliders = check_colliders("ImpulseContact.colliders", colliders)
         if not colliders:
             raise ValueError("ImpulseContact.colliders: no colliders given")
-        if int(iterations) < 1:
-            raise ValueError(f"ImpulseContact.iterations: must be >= 1, got {iterations}")
+        from ..simulate import check_count
+        iterations = check_count("ImpulseContact.iterations", iterations, 1)
         f = jnp.result_type(float)
         out = cls(colliders=colliders, restitution=jnp.asarray(restitution, f), friction=jnp.asarray(friction, f),
                   bounce_speed=jnp.asarray(bounce_speed, f), correction=jnp.asarray(correction, f),

@@ -31,6 +31,49 @@ def _float(dtype=None):
     return dtype or jnp.result_type(float)
 
 
+def index_tuple(name, idx) -> tuple:
+    """Static body/particle indices as a tuple of Python ints; ValueError naming ``name``
+    and the first entry that is not an integer (1.5, NaN, a string)."""
+    a = np.atleast_1d(np.asarray(idx, dtype=object))
+    if a.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D sequence of indices, got shape {a.shape}")
+    out = []
+    for k, b in enumerate(a):
+        ok = isinstance(b, (int, np.integer)) and not isinstance(b, (bool, np.bool_))
+        if not ok and isinstance(b, (float, np.floating)) and np.isfinite(b) and float(b).is_integer():
+            ok = True
+        if not ok:
+            raise ValueError(f"{name}[{k}]: index must be an integer, got {b!r}")
+        out.append(int(b))
+    return tuple(out)
+
+
+def _eval_user(name, fn, params, signature):
+    """``jax.eval_shape`` of a user function at the scene's shapes; ValueError naming it if it fails."""
+    try:
+        return jax.eval_shape(fn, params)
+    except Exception as e:  # the user's function failed on correctly shaped input
+        raise ValueError(f"{name}: failed on inputs of the scene's shapes {signature}: {e}") from e
+
+
+def _check_broadcast(name, out, shape):
+    s = tuple(getattr(out, "shape", np.shape(out)))
+    try:
+        np.broadcast_shapes(s, shape)
+        ok = len(s) <= len(shape) and np.broadcast_shapes(s, shape) == shape
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{name}: must return an array of shape {shape} (or one that broadcasts to it), got {s}")
+
+
+def _per_spring(name, x, S):
+    """ValueError unless ``x`` is a scalar or (S,) (one value per spring)."""
+    s = V.shape_of(x)
+    if s not in ((), (S,)):
+        raise ValueError(f"{name}: expected a scalar or shape ({S},), got {s}")
+
+
 def spring_params(name, S, ks, kd, rest, stiffness=None, damping=None, rest_length=None):
     """Validated (ks, kd, rest) arrays (S,) of the one spring law (:func:`jaxpba.springs.spring_law`).
 
@@ -49,6 +92,7 @@ def spring_params(name, S, ks, kd, rest, stiffness=None, damping=None, rest_leng
                 raise ValueError(f"{name}: give rest or rest_length, not both")
             rest = rest_length
     rest = 0.0 if rest is None else rest
+    _per_spring(f"{name}.rest", rest, S)
     V.check_nonnegative(f"{name}.rest", jnp.broadcast_to(jnp.asarray(rest), (S,)))
     r = np.broadcast_to(np.asarray(rest, np.float64), (S,)) if not V.is_tracer(rest) else rest
     scale = np.where(r > 0, r, 1.0) if not V.is_tracer(r) else jnp.where(r > 0, r, 1.0)
@@ -63,6 +107,8 @@ def spring_params(name, S, ks, kd, rest, stiffness=None, damping=None, rest_leng
     if ks is None:
         raise ValueError(f"{name}.ks: required (stiffness [N], or N/m for rest 0)")
     kd = 0.0 if kd is None else kd
+    _per_spring(f"{name}.ks", ks, S)
+    _per_spring(f"{name}.kd", kd, S)
     V.check_positive(f"{name}.ks", jnp.broadcast_to(jnp.asarray(ks), (S,)))
     V.check_nonnegative(f"{name}.kd", jnp.broadcast_to(jnp.asarray(kd), (S,)))
     f = _float()
@@ -148,6 +194,15 @@ class ForceTorque:
     def check(self, num_bodies=None):
         if not callable(self.fn):
             raise ValueError("ForceTorque.fn: must be callable")
+        if num_bodies is not None:   # trace fn abstractly once: (f, tau) must broadcast to (B, 3)
+            B, d = num_bodies, jnp.result_type(float)
+            a = lambda *s: jax.ShapeDtypeStruct(s, d)
+            out = _eval_user("ForceTorque.fn", lambda p: self.fn(a(), a(B, 3), a(B, 4), a(B, 3), a(B, 3), p),
+                             self.params, "(t, x, q, v, omega, params)")
+            if not (isinstance(out, (tuple, list)) and len(out) == 2):
+                raise ValueError(f"ForceTorque.fn: must return a pair (f, tau), got {type(out).__name__}")
+            for nm, o in zip(("f", "tau"), out):
+                _check_broadcast(f"ForceTorque.fn ({nm})", o, (B, 3))
 
     def wrench(self, scene, state, kin):
         f, tau = self.fn(state.t, state.x, state.q, kin.v, kin.omega, self.params)
@@ -172,7 +227,7 @@ class PointForce:
 
     @classmethod
     def create(cls, body, point, fn, params=None, *, dtype=None) -> "PointForce":
-        body = tuple(int(b) for b in np.atleast_1d(np.asarray(body)))
+        body = index_tuple("PointForce.body", body)
         V.check_shape("PointForce.point", point, (len(body), 3))
         V.check_finite("PointForce.point", point)
         out = cls(body=body, point=jnp.asarray(point, _float(dtype)), fn=fn, params=params)
@@ -185,12 +240,18 @@ class PointForce:
             V.check_indices("PointForce.body", np.asarray(self.body), num_bodies)
         if not callable(self.fn):
             raise ValueError("PointForce.fn: must be callable")
+        if num_bodies is not None:   # trace fn abstractly once: f must broadcast to (S, 3)
+            S, d = len(self.body), jnp.result_type(float)
+            a = lambda *s: jax.ShapeDtypeStruct(s, d)
+            out = _eval_user("PointForce.fn", lambda p: self.fn(a(), a(S, 3), a(S, 3), p), self.params,
+                             "(t, p, vp, params)")
+            _check_broadcast("PointForce.fn", out, (S, 3))
 
     def wrench(self, scene, state, kin):
         b = np.asarray(self.body, dtype=np.int32)
         r = jnp.einsum("sij,sj->si", kin.R[b], jnp.asarray(self.point, state.x.dtype))
         vp = kin.v[b] + jnp.cross(kin.omega[b], r)
-        f = jnp.asarray(self.fn(state.t, state.x[b] + r, vp, self.params), state.P.dtype)
+        f = jnp.broadcast_to(jnp.asarray(self.fn(state.t, state.x[b] + r, vp, self.params), state.P.dtype), r.shape)
         B = state.x.shape[0]
         return (jax.ops.segment_sum(f, b, B), jax.ops.segment_sum(jnp.cross(r, f), b, B))
 
@@ -223,8 +284,8 @@ class PointSprings:
         """Validated springs (see the class docstring; ``body_b = -1`` anchors end b in the
         world). ``stiffness``, ``damping``, ``rest_length``: deprecated aliases (converted,
         see :func:`spring_params`)."""
-        body_a = tuple(int(b) for b in np.atleast_1d(np.asarray(body_a)))
-        body_b = tuple(int(b) for b in np.atleast_1d(np.asarray(body_b)))
+        body_a = index_tuple("PointSprings.body_a", body_a)
+        body_b = index_tuple("PointSprings.body_b", body_b)
         S = len(body_a)
         ks, kd, rest = spring_params("PointSprings", S, ks, kd, rest, stiffness, damping, rest_length)
         f = _float(dtype)

@@ -25,7 +25,7 @@ from .. import validate as V
 from ..effects import Effect
 from ..scene import ParticleState, Scene
 from . import integrators as _int
-from .effects import spring_params
+from .effects import index_tuple, spring_params
 from .particle_contact import ParticleBodyContact
 from .scene import RigidScene, check_state, energy_totals
 from .state import RigidState
@@ -58,8 +58,8 @@ class CouplingSprings:
         """Validated couplings (indices are checked against the scenes by
         :meth:`MixedScene.create`). ``stiffness``, ``damping``, ``rest_length``: deprecated
         aliases, converted (see :func:`jaxpba.rigid.effects.spring_params`)."""
-        particle = tuple(int(i) for i in np.atleast_1d(np.asarray(particle)))
-        body = tuple(int(i) for i in np.atleast_1d(np.asarray(body)))
+        particle = index_tuple("CouplingSprings.particle", particle)
+        body = index_tuple("CouplingSprings.body", body)
         S = len(particle)
         ks, kd, rest = spring_params("CouplingSprings", S, ks, kd, rest, stiffness, damping, rest_length)
         f = dtype or jnp.result_type(float)

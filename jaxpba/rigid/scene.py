@@ -209,6 +209,9 @@ class RigidScene:
                 if bad.any():
                     raise ValueError(f"q[{int(np.flatnonzero(bad)[0])}]: zero quaternion, not a rotation")
             q = quat.normalize(jnp.asarray(q, dt_))
+        if V.shape_of(t) != ():
+            raise ValueError(f"t: must be a scalar time, got shape {V.shape_of(t)}")
+        V.check_finite("t", t)
         for name, val in (("v", v), ("omega", omega), ("P", P), ("L", L)):
             if val is not None:
                 V.check_shape(name, val, (B, 3))
@@ -293,7 +296,11 @@ class RigidScene:
             if V.shape_of(b.points)[0] == 0:
                 raise ValueError(f"bodies[{k}].points: no contact points (need at least one)")
             V.check_finite(f"bodies[{k}].points", b.points)
+            if V.shape_of(b.radius) != ():
+                raise ValueError(f"bodies[{k}].radius: must be a scalar, got shape {V.shape_of(b.radius)}")
             V.check_nonnegative(f"bodies[{k}].radius", b.radius)
+            V.check_shape(f"bodies[{k}].com", b.com, (3,))
+            V.check_finite(f"bodies[{k}].com", b.com)
         K = max(V.shape_of(b.points)[0] for b in bodies)
         pts, mask = [], []
         for b in bodies:
