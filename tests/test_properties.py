@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 import jaxpba as jp
@@ -114,3 +114,228 @@ def test_invalid_fem_mesh_raises_naming_the_element(nx, ny, seed, kind):
     m = fem.lumped_mass(mesh, 10.0)
     assert float(m.min()) > 0
     np.testing.assert_allclose(float(m.sum()), 10.0 * float(mesh.volume.sum()), rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------- rigid
+# One structure per contact model (its body list, effects and contact are fixed; sizes,
+# densities, poses, velocities, plane, gravity and material values are drawn), so every
+# valid example after the first reuses the compiled rollout.
+import jaxpba.fluids as fl  # noqa: E402
+import jaxpba.rigid as rb  # noqa: E402
+
+RIGID_DT, RIGID_STEPS = 1e-3, 40
+# the families below: a bounded number of examples, no shrinking (a failure prints its
+# example as drawn; shrinking a compiled rollout can take minutes)
+FAST = settings(SETTINGS, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+FAST_BUILD = settings(FAST, max_examples=60, suppress_health_check=list(HealthCheck))
+NAN, INF = float("nan"), float("inf")
+unit = st.tuples(floats(-1, 1), floats(-1, 1), floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.2)
+# a value that is not a positive finite number, and one that is not >= 0
+not_positive = st.one_of(st.sampled_from([0.0, -0.0, NAN, INF, -INF]), floats(-1e3, -1e-9))
+negative_or_nan = st.one_of(st.sampled_from([NAN, INF, -INF]), floats(-1e3, -1e-9))
+
+
+@st.composite
+def rigid_specs(draw):
+    n = np.asarray(draw(unit), float)
+    n /= np.linalg.norm(n)
+    return dict(
+        size=np.array(draw(st.tuples(floats(0.1, 0.6), floats(0.1, 0.6), floats(0.1, 0.6)))),
+        density=np.array(draw(st.lists(floats(200.0, 3000.0), min_size=3, max_size=3))),
+        mass=draw(floats(0.5, 5.0)),
+        radius=draw(floats(0.05, 0.3)), height=draw(floats(0.05, 0.5)), segments=4,
+        normal=n, offset=draw(floats(-1.0, 1.0)),
+        # gravity pulls towards the plane, off-normal by up to ~45 degrees
+        g=draw(floats(1.0, 15.0)) * -(n + 0.7 * np.asarray(draw(unit)) * draw(floats(0, 1))),
+        linear=draw(floats(0.0, 0.1)), angular=draw(floats(0.0, 0.1)),   # small: no masking of a gain
+        stiffness=draw(floats(2e3, 2e4)), restitution=draw(floats(0.0, 1.0)), friction=draw(floats(0.0, 1.0)),
+        iterations=20,
+        clearance=np.array(draw(st.lists(floats(0.0, 0.05), min_size=4, max_size=4))),
+        q=np.array(draw(st.lists(st.tuples(*[floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1),
+                                 min_size=4, max_size=4))),
+        v=np.array(draw(st.lists(st.tuples(*[floats(-2, 2)] * 3), min_size=4, max_size=4))),
+        omega=np.array(draw(st.lists(st.tuples(*[floats(-5, 5)] * 3), min_size=4, max_size=4))),
+        dt=RIGID_DT, steps=RIGID_STEPS, t=0.0, springs=None, extra=None,
+    )
+
+
+def rigid_bodies(s, kind):
+    """penalty (default implicit midpoint step): box, sphere, capsule, cylinder; impulse
+    (symplectic Euler): sphere, capsule (its solver is unrolled over contact points, so
+    fewer points compile much faster)."""
+    sphere = rb.sphere(s["radius"], density=s["density"][1])
+    capsule = rb.capsule(s["radius"], s["height"], mass=s["mass"])
+    if kind == "impulse":
+        return [sphere, capsule]
+    return [rb.box(s["size"], density=s["density"][0]), sphere, capsule,
+            rb.cylinder(s["radius"], s["height"], density=s["density"][2], segments=s["segments"])]
+
+
+def rigid_build(s, kind):
+    bodies = rigid_bodies(s, kind)
+    plane = jp.Plane.create(normal=s["normal"], offset=s["offset"])
+    effects = [rb.Gravity.create(s["g"]), rb.Damping.create(s["linear"], s["angular"])]
+    if s["springs"] is not None:
+        effects.append(rb.PointSprings.create(*s["springs"], ks=10.0))
+    if s["extra"] is not None:
+        effects.append(s["extra"])
+    if kind == "impulse":
+        contact = rb.ImpulseContact.create([plane], restitution=s["restitution"], friction=s["friction"],
+                                           iterations=s["iterations"])
+        return rb.RigidScene.create(bodies, effects=effects, contact=contact, integrator="symplectic_euler")
+    effects.append(rb.PenaltyContact.create([plane], stiffness=s["stiffness"], restitution=s["restitution"],
+                                            friction=s["friction"]))
+    return rb.RigidScene.create(bodies, effects=effects, integrator="symplectic_euler")
+
+
+def bounding_radius(s, kind):
+    r, h = s["radius"], s["height"]
+    R = [r, r + h / 2]
+    return R if kind == "impulse" else [0.5 * np.linalg.norm(s["size"])] + R + [np.hypot(r, h / 2)]
+
+
+def rigid_initial(scene, s, kind):
+    """Bodies side by side just above the plane, each at least its clearance away."""
+    n = s["normal"]
+    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    R = bounding_radius(s, kind)
+    B = len(R)
+    x = np.array([(s["offset"] + R[b] + s["clearance"][b]) * n + 1.5 * b * t1 for b in range(B)])
+    return scene.initial_state(x=x, q=s["q"][:B], v=s["v"][:B], omega=s["omega"][:B], t=s["t"])
+
+
+def rigid_run(s, kind):
+    scene = rigid_build(s, kind)
+    state = rigid_initial(scene, s, kind)
+    return scene, state, jp.simulate(scene, state, s["dt"], s["steps"], check=True)
+
+
+def _rotation(q):
+    """(B, 3, 3) rotation matrices of quaternions (B, 4) (w, x, y, z), host side."""
+    w, x, y, z = (np.asarray(q, float) / np.linalg.norm(q, axis=-1, keepdims=True)).T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def _rigid_measures(scene, state, s):
+    """(mechanical energy, kinetic energy [J], smallest gap to the plane [m]), computed
+    on the host from the state alone (independent of the library's energy code)."""
+    m, I0 = np.asarray(scene.mass), np.asarray(scene.inertia)
+    x, P, L = (np.asarray(a, float) for a in (state.x, state.P, state.L))
+    R = _rotation(np.asarray(state.q))
+    omega = np.einsum("bij,bjk,blk,bl->bi", R, np.linalg.inv(I0), R, L)      # (R I0^-1 R^T) L
+    ke = 0.5 * np.sum(P * P / m[:, None]) + 0.5 * np.sum(L * omega)
+    pe = -np.sum(m[:, None] * x * s["g"])
+    p = x[:, None, :] + np.einsum("bij,bkj->bki", R, np.asarray(scene.points))
+    gap = p @ s["normal"] - s["offset"] - np.asarray(scene.radius)[:, None]
+    return ke + pe, ke, float(np.min(np.where(np.asarray(scene.point_mask) > 0, gap, np.inf)))
+
+
+def _energy_scale(scene, s, ke):
+    """The initial kinetic energy plus the work of gravity over one metre, J."""
+    return ke + float(np.sum(np.asarray(scene.mass))) * np.linalg.norm(s["g"]) * 1.0
+
+
+@FAST
+@given(rigid_specs(), st.sampled_from(["penalty", "impulse"]))
+def test_valid_rigid_scene_runs_finite_and_does_not_gain_energy(s, kind):
+    """Gravity, damping and contact (restitution <= 1, friction) are passive: the
+    mechanical energy never rises by more than the integrator's error, and a body that
+    started above the plane does not tunnel through it."""
+    scene, state, tr = rigid_run(s, kind)
+    f = tr.final
+    for a in (f.x, f.q, f.P, f.L):
+        assert np.all(np.isfinite(np.asarray(a)))
+    (E0, ke0, gap0), (E1, _, gap) = (_rigid_measures(scene, x, s) for x in (state, f))
+    assert gap0 >= -1e-12, gap0     # the construction: every body starts clear of the plane
+    assert E1 <= E0 + 2e-3 * _energy_scale(scene, s, ke0), (E0, E1)
+    # impulse: non-penetration up to the split-impulse slop; penalty: the spring's sag
+    # under a few g's of weight and impact (k >= 2e3 N/m per point)
+    assert gap > (-1e-4 if kind == "impulse" else -0.1), gap
+
+
+def _bad_spec(key, index=None):
+    """A corruption that sets ``spec[key]`` (or one entry of it) to a drawn bad value."""
+    def corrupt(s, bad, k):
+        if index is None:
+            s[key] = bad
+        else:
+            a = np.array(s[key], dtype=float)
+            a[index(a, k)] = bad
+            s[key] = a
+    return corrupt
+
+
+def _row(n):
+    return lambda a, k: (k % n, k % a.shape[1])
+
+
+# (field, corruption(spec, bad, k), bad-value strategy, kinds, message pattern)
+RIGID_BAD = [
+    ("size", _bad_spec("size", lambda a, k: k % 3), not_positive, ("penalty",), r"^size\[\d\]: (must be > 0|non-finite)"),
+    ("density", _bad_spec("density", lambda a, k: 0 if k % 2 else 2), not_positive, ("penalty",),
+     r"^density: must be finite and > 0"),
+    ("density", _bad_spec("density", lambda a, k: 1), not_positive, ("penalty", "impulse"),
+     r"^density: must be finite and > 0"),
+    ("mass", _bad_spec("mass"), not_positive, ("penalty", "impulse"), r"^mass: must be finite and > 0"),
+    ("radius", _bad_spec("radius"), not_positive, ("penalty", "impulse"), r"^radius: must be finite and > 0"),
+    ("height", _bad_spec("height"), not_positive, ("penalty", "impulse"), r"^height: must be finite and > 0"),
+    ("segments", _bad_spec("segments"), st.one_of(st.integers(-3, 2), floats(3.01, 9.99).filter(lambda x: x % 1),
+                                                  st.sampled_from([NAN, INF])), ("penalty",),
+     r"^segments: must be an integer >= 3"),
+    ("g", _bad_spec("g", lambda a, k: k % 3), st.sampled_from([NAN, INF, -INF]), ("penalty", "impulse"),
+     r"^Gravity.g\[\d\]: non-finite"),
+    ("g", _bad_spec("g"), st.integers(0, 5).filter(lambda n: n != 3).map(np.ones), ("penalty", "impulse"),
+     r"^Gravity.g: expected shape \(3\)"),
+    ("linear", _bad_spec("linear"), negative_or_nan, ("penalty", "impulse"), r"^Damping.linear: (must be >= 0|non-finite)"),
+    ("angular", _bad_spec("angular"), st.lists(floats(0, 1), min_size=3, max_size=5).map(np.array),
+     ("penalty", "impulse"), r"^Damping.angular: expected a scalar or shape \(\d\)"),
+    ("restitution", _bad_spec("restitution"), st.one_of(floats(1.001, 10), floats(-10, -1e-6), st.just(NAN)),
+     ("penalty", "impulse"), r"^(Impulse|Penalty)Contact.restitution: (must be in \[0, 1\]|non-finite)"),
+    ("restitution", _bad_spec("restitution"), st.lists(floats(0, 1), min_size=2, max_size=4).map(np.array),
+     ("penalty", "impulse"), r"^(Impulse|Penalty)Contact.restitution: must be a scalar"),
+    ("friction", _bad_spec("friction"), negative_or_nan, ("penalty", "impulse"),
+     r"^(Impulse|Penalty)Contact.friction: (must be >= 0|non-finite)"),
+    ("stiffness", _bad_spec("stiffness"), not_positive, ("penalty",), r"^PenaltyContact.stiffness: must be finite and > 0"),
+    ("iterations", _bad_spec("iterations"), st.one_of(st.integers(-5, 0), floats(1.01, 30).filter(lambda x: x % 1),
+                                                      st.just(NAN)), ("impulse",),
+     r"^ImpulseContact.iterations: must be (an integer|>= 1)"),
+    ("normal", _bad_spec("normal"), st.sampled_from([np.zeros(3), np.array([0.0, NAN, 1.0]), np.ones(2)]),
+     ("penalty", "impulse"), r"^plane.normal: (must be non-zero|non-finite|expected shape \(3\))"),
+    ("offset", _bad_spec("offset"), st.sampled_from([NAN, INF]), ("penalty", "impulse"), r"^plane.offset: non-finite"),
+    ("q", _bad_spec("q", lambda a, k: k % 2), st.sampled_from([0.0]), ("penalty", "impulse"),
+     r"^q\[\d\]: zero quaternion"),
+    ("q", _bad_spec("q", _row(2)), st.sampled_from([NAN, INF]), ("penalty", "impulse"), r"^q\[\d\]: non-finite"),
+    ("v", _bad_spec("v", _row(2)), st.sampled_from([NAN, INF, -INF]), ("penalty", "impulse"), r"^v\[\d\]: non-finite"),
+    ("omega", _bad_spec("omega"), st.sampled_from([1, 2, 4]).map(lambda n: np.zeros((4, n))), ("penalty", "impulse"),
+     r"^omega: expected shape \([24], 3\)"),
+    ("t", _bad_spec("t"), st.sampled_from([NAN, INF, np.zeros(2)]), ("penalty", "impulse"),
+     r"^t: (non-finite|must be a scalar)"),
+    ("springs", _bad_spec("springs"), st.tuples(st.integers(4, 9), st.integers(-9, -2)).map(
+        lambda ab: ([0, 1], np.zeros((2, 3)), list(ab), np.zeros((2, 3)))), ("penalty",),
+     r"^PointSprings.body_b\[0\]: index \d+ out of range \[0, 4\)"),
+    ("springs", _bad_spec("springs"), floats(0.01, 0.99).map(lambda f: ([f], np.zeros((1, 3)), [-1], np.zeros((1, 3)))),
+     ("penalty", "impulse"), r"^PointSprings.body_a\[0\]: index must be an integer"),
+    ("extra", _bad_spec("extra"), st.integers(1, 4).map(lambda n: rb.ForceTorque.create(
+        lambda t, x, q, v, w, p, n=n: (jnp.zeros((n, 2)), jnp.zeros(3)))), ("penalty", "impulse"),
+     r"^ForceTorque.fn \(f\): must return an array of shape \(\d, 3\)"),
+    ("extra", _bad_spec("extra"), st.integers(2, 5).map(lambda b: rb.PointForce.create(
+        [b], np.zeros((1, 3)), lambda t, p, v, prm: p)), ("impulse",), r"^PointForce.body\[0\]: index \d out of range"),
+    ("dt", _bad_spec("dt"), st.one_of(st.sampled_from([0.0, NAN, INF]), floats(-1, -1e-9)), ("penalty", "impulse"),
+     r"^dt: must be finite and > 0"),
+    ("steps", _bad_spec("steps"), st.one_of(floats(0.01, 99.9).filter(lambda x: x % 1), st.just(NAN), st.just("3")),
+     ("penalty", "impulse"), r"^steps: must be an integer"),
+]
+
+
+@FAST_BUILD
+@given(rigid_specs(), st.data())
+def test_invalid_rigid_scene_raises_naming_the_field(s, data):
+    field, corrupt, bad, kinds, pattern = data.draw(st.sampled_from(RIGID_BAD), label="corruption")
+    kind = data.draw(st.sampled_from(kinds), label="kind")
+    corrupt(s, data.draw(bad, label="bad value"), data.draw(st.integers(0, 100), label="k"))
+    with pytest.raises(ValueError) as ei:
+        rigid_run(s, kind)
+    assert re.match(pattern, str(ei.value)), (field, str(ei.value))
