@@ -339,3 +339,118 @@ def test_invalid_rigid_scene_raises_naming_the_field(s, data):
     with pytest.raises(ValueError) as ei:
         rigid_run(s, kind)
     assert re.match(pattern, str(ei.value)), (field, str(ei.value))
+
+
+# ---------------------------------------------------------------------------- fluids
+# One 8 x 8 walled box (a lid, an obstacle mask, buoyancy and vorticity confinement,
+# smoke and temperature, tracers); the values are drawn, the structure is fixed.
+NF, NTR = 8, 5
+FLUID_STEPS, FLUID_MAX_SPEED = 20, 2.0
+
+
+@st.composite
+def fluid_specs(draw):
+    cells = draw(st.lists(st.tuples(st.integers(2, NF - 3), st.integers(2, NF - 3)), min_size=1, max_size=4))
+    obstacle = np.zeros((NF, NF), bool)
+    for i, j in cells:
+        obstacle[i, j] = True
+    arr = lambda lo, hi: np.array(draw(st.lists(floats(lo, hi), min_size=NF * NF, max_size=NF * NF))).reshape(NF, NF)
+    return dict(
+        shape=(NF, NF), size=1.0, density=draw(floats(0.5, 2.0)), viscosity=draw(floats(1e-3, 5e-2)),
+        lid=draw(floats(-1.0, 1.0)), obstacle=obstacle,
+        gravity=np.array(draw(st.tuples(floats(-2, 2), floats(-2, 2)))),
+        alpha=draw(floats(0.0, 0.5)), beta=draw(floats(0.0, 0.5)), eps=draw(floats(0.0, 0.3)),
+        smoke=arr(0.0, 1.0), temperature=arr(-1.0, 1.0), velocity=None,
+        tracers=np.array(draw(st.lists(st.tuples(floats(0, 1), floats(0, 1)), min_size=NTR, max_size=NTR))),
+        particle_tau=0.1, solver_maxiter=200, t=0.0, steps=FLUID_STEPS, dt=None, domain=None,
+    )
+
+
+def fluid_build(s):
+    return fl.FluidScene.create(
+        s["shape"], s["size"], domain=s["domain"], bc="wall", density=s["density"], viscosity=s["viscosity"],
+        wall_velocity={"y+": (s["lid"], 0.0)}, obstacle=s["obstacle"], gravity=s["gravity"],
+        effects=[fl.Buoyancy.create(s["alpha"], s["beta"]), fl.VorticityConfinement.create(s["eps"])],
+        particle_tau=s["particle_tau"], solver_maxiter=s["solver_maxiter"])
+
+
+def fluid_run(s):
+    scene = fluid_build(s)
+    state = scene.initial_state(s["velocity"], scalars={"density": s["smoke"], "temperature": s["temperature"]},
+                                tracers=s["tracers"], t=s["t"])
+    # the speed bound covers the lid (|lid| <= 1) and what buoyancy (|a| <= 2 m/s^2) adds in 20 steps
+    dt = fl.stable_dt(scene, state, max_speed=FLUID_MAX_SPEED) if s["dt"] is None else s["dt"]
+    return scene, state, dt, jp.simulate(scene, state, dt, s["steps"], check=True)
+
+
+@FAST
+@given(fluid_specs())
+def test_valid_fluid_scene_runs_finite_at_its_stable_dt(s):
+    scene, state, dt, tr = fluid_run(s)
+    f = tr.final
+    vel = [np.asarray(u) for u in f.velocity]
+    assert all(np.all(np.isfinite(u)) for u in vel)
+    assert np.all(np.isfinite(np.asarray(f.scalars["density"])))
+    # the speed bound stable_dt was given still holds, so dt stayed inside the limits
+    assert max(np.abs(u).max() for u in vel) <= FLUID_MAX_SPEED
+    fl.check_cfl(scene, f, dt, action="error")
+    assert float(np.abs(np.asarray(scene.divergence(f.velocity))).max()) < 1e-8
+    x = np.asarray(f.tracers)                     # tracers stay in the box
+    assert np.all(np.isfinite(x)) and x.min() >= -1e-9 and x.max() <= 1.0 + 1e-9
+    np.testing.assert_allclose(float(f.t), FLUID_STEPS * dt, rtol=1e-12)
+
+
+def _set(key, value):
+    def corrupt(s, bad, k):
+        s[key] = value(bad, k, s) if callable(value) else value
+    return corrupt
+
+
+FLUID_BAD = [
+    ("shape", _set("shape", lambda b, k, s: (b, NF) if k % 2 else (NF, b)),
+     st.one_of(st.integers(-3, 2), floats(3.01, 20).filter(lambda x: x % 1), st.sampled_from([NAN, INF])),
+     r"^shape\[[01]\]: (must be an integer number of cells|need at least 3 cells)"),
+    ("size", _set("size", lambda b, k, s: b), not_positive, r"^size\[\d\]: (must be > 0|non-finite)"),
+    ("domain", _set("domain", lambda b, k, s: ((0.0, 1.0), (0.0, 1.0))), st.just(None), r"^size: give size or domain"),
+    ("density", _set("density", lambda b, k, s: b), not_positive, r"^density: must be finite and > 0"),
+    ("viscosity", _set("viscosity", lambda b, k, s: b), negative_or_nan, r"^viscosity: (must be >= 0|non-finite)"),
+    ("lid", _set("lid", lambda b, k, s: b), st.sampled_from([NAN, INF, -INF]), r"^wall_velocity\['y\+'\]\[0\]: non-finite"),
+    ("obstacle", _set("obstacle", lambda b, k, s: np.zeros(b, bool)),
+     st.sampled_from([(NF, NF - 1), (NF + 1, NF), (NF,)]), r"^obstacle: expected shape \(8, 8\)"),
+    ("obstacle", _set("obstacle", lambda b, k, s: np.ones((NF, NF), bool)), st.just(None), r"^obstacle: every cell is solid"),
+    ("gravity", _set("gravity", lambda b, k, s: b), st.sampled_from([np.zeros(3), np.zeros(1), np.array([0.0, NAN])]),
+     r"^gravity(\[1\]: non-finite|: expected shape \(2\))"),
+    ("alpha", _set("alpha", lambda b, k, s: b), st.sampled_from([NAN, INF, np.ones(2)]),
+     r"^Buoyancy.alpha: (non-finite|must be a scalar)"),
+    ("eps", _set("eps", lambda b, k, s: b), negative_or_nan, r"^VorticityConfinement.eps: (must be >= 0|non-finite)"),
+    ("particle_tau", _set("particle_tau", lambda b, k, s: b), not_positive, r"^particle_tau: must be finite and > 0"),
+    ("solver_maxiter", _set("solver_maxiter", lambda b, k, s: b),
+     st.one_of(floats(1.01, 300).filter(lambda x: x % 1), st.integers(-5, 0), st.just(NAN)),
+     r"^solver_maxiter: must be (an integer|>= 1)"),
+    ("tracers", _set("tracers", lambda b, k, s: np.where(np.arange(NTR)[:, None] == k % NTR,
+                                                        np.where(np.arange(2) == k % 2, b, 0.5), s["tracers"])),
+     st.one_of(floats(-5, -1e-6), floats(1 + 1e-6, 5)), r"^tracers\[\d\]: position .* is outside the domain"),
+    ("tracers", _set("tracers", lambda b, k, s: np.where(np.arange(NTR)[:, None] == k % NTR, b, s["tracers"])),
+     st.sampled_from([NAN, INF]), r"^tracers\[\d\]: non-finite"),
+    ("tracers", _set("tracers", lambda b, k, s: np.zeros(b)), st.sampled_from([(NTR, 3), (NTR, 1), (NTR,)]),
+     r"^tracers: expected shape \(\*, 2\)"),
+    ("smoke", _set("smoke", lambda b, k, s: np.where(np.arange(NF)[:, None] == k % NF, b, s["smoke"])),
+     st.sampled_from([NAN, INF]), r"^scalars\['density'\]\[\d\]: non-finite"),
+    ("velocity", _set("velocity", lambda b, k, s: (np.zeros((NF, NF)), np.zeros(b))),
+     st.sampled_from([(NF, NF - 1), (NF - 1, NF), (NF,)]), r"^velocity\[1\]: expected shape \(8, 8\)"),
+    ("t", _set("t", lambda b, k, s: b), st.sampled_from([NAN, INF, np.zeros(2)]), r"^t: (non-finite|must be a scalar)"),
+    ("dt", _set("dt", lambda b, k, s: b), st.one_of(st.sampled_from([0.0, NAN, INF]), floats(-1, -1e-9)),
+     r"^dt: must be finite and > 0"),
+    ("steps", _set("steps", lambda b, k, s: b), st.one_of(floats(0.01, 99.9).filter(lambda x: x % 1), st.just(NAN)),
+     r"^steps: must be an integer"),
+]
+
+
+@FAST_BUILD
+@given(fluid_specs(), st.data())
+def test_invalid_fluid_scene_raises_naming_the_field(s, data):
+    field, corrupt, bad, pattern = data.draw(st.sampled_from(FLUID_BAD), label="corruption")
+    corrupt(s, data.draw(bad, label="bad value"), data.draw(st.integers(0, 100), label="k"))
+    with pytest.raises(ValueError) as ei:
+        fluid_run(s)
+    assert re.match(pattern, str(ei.value)), (field, str(ei.value))
