@@ -1,8 +1,11 @@
-"""Property-based tests (hypothesis): random valid particle/spring scenes run finite at
-their own ``stable_dt``; random invalid ones raise a ValueError naming the bad field.
+"""Property-based tests (hypothesis): random valid particle/spring, rigid and fluid
+scenes run finite at their own stable step (``stable_dt``; rigid: dt = 1 ms) and keep
+their physics (no energy gain, no tunnelling, div u = 0); random invalid ones raise a
+ValueError naming the bad field.
 
-Shapes are fixed (5 particles, 4 springs) so every valid example reuses one compiled
-rollout; the number of examples is bounded to keep the suite fast.
+Structures are fixed per family (5 particles and 4 springs; four rigid bodies on a
+plane; an 8 x 8 fluid box) so every valid example reuses one compiled rollout; the
+number of examples is bounded to keep the suite fast.
 """
 import re
 
@@ -145,7 +148,7 @@ def rigid_specs(draw):
         mass=draw(floats(0.5, 5.0)),
         radius=draw(floats(0.05, 0.3)), height=draw(floats(0.05, 0.5)), segments=4,
         normal=n, offset=draw(floats(-1.0, 1.0)),
-        # gravity pulls towards the plane, off-normal by up to ~45 degrees
+        # gravity pulls mostly towards the plane (bodies land on it within the run)
         g=draw(floats(1.0, 15.0)) * -(n + 0.7 * np.asarray(draw(unit)) * draw(floats(0, 1))),
         linear=draw(floats(0.0, 0.1)), angular=draw(floats(0.0, 0.1)),   # small: no masking of a gain
         stiffness=draw(floats(2e3, 2e4)), restitution=draw(floats(0.0, 1.0)), friction=draw(floats(0.0, 1.0)),
@@ -160,9 +163,9 @@ def rigid_specs(draw):
 
 
 def rigid_bodies(s, kind):
-    """penalty (default implicit midpoint step): box, sphere, capsule, cylinder; impulse
-    (symplectic Euler): sphere, capsule (its solver is unrolled over contact points, so
-    fewer points compile much faster)."""
+    """penalty: box, sphere, capsule, cylinder; impulse: sphere, capsule (its solver is
+    unrolled over contact points, so fewer points compile much faster). Both step with
+    symplectic Euler (the default implicit midpoint step doubles the compile time)."""
     sphere = rb.sphere(s["radius"], density=s["density"][1])
     capsule = rb.capsule(s["radius"], s["height"], mass=s["mass"])
     if kind == "impulse":
