@@ -79,7 +79,43 @@ class Problem:
                    window=window, regularizer=regularizer)
         prob._validate()
         prob._check_loss_shapes()
+        prob._check_params_reach_loss()
         return prob
+
+    def _check_params_reach_loss(self):
+        """Every selected parameter must reach the loss: trace the objective once and keep
+        the inputs it uses (dead-code elimination of its jaxpr). A parameter the loss does
+        not depend on is a ``ValueError`` naming it, never a fit that silently leaves it
+        at its start: typically a term whose coefficient was zero when the scene was built
+        and is therefore not traced (``Springs``/``LatticeSprings``/``Anchors`` with kd = 0,
+        ``fem.RayleighDamping`` with alpha or beta = 0), or a field the integrator ignores.
+        Skipped when the problem is built under a transformation (traced values)."""
+        if any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves((self.scene, self.state,
+                                                                                   self.loss, self.dt))):
+            return
+        try:
+            from jax._src.interpreters.partial_eval import dce_jaxpr
+        except ImportError:  # pragma: no cover - JAX moved its internals; the check is a safety net
+            return
+        raw = self.init_raw()
+        closed = jax.make_jaxpr(self.objective)(raw)
+        _, used = dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
+        names = [name for name, _ in self.specs]       # raw is a dict: flattened in sorted key order
+        counts = [len(jax.tree_util.tree_leaves(raw[n])) for n in sorted(names)]
+        k = 0
+        for name, c in zip(sorted(names), counts):
+            u = used[k:k + c]
+            k += c
+            if not any(u):
+                raise ValueError(
+                    f"params[{name!r}]: the loss does not depend on this parameter, so fitting cannot change it. "
+                    f"Usually the term it scales was not traced because its coefficient was zero when the scene "
+                    f"was built (build Springs/LatticeSprings/Anchors with damped=True to fit kd; "
+                    f"fem.RayleighDamping with use_alpha=True / use_beta=True to fit alpha / beta)")
+            if not all(u):
+                bad = [i for i, f in enumerate(u) if not f]
+                raise ValueError(f"params[{name!r}]: the loss does not depend on its leaves {bad} (of {c}); "
+                                 f"select only the leaves that act (e.g. damped families)")
 
     def _check_loss_shapes(self):
         """The target must have one frame per saved frame of the rollout (or per keyframe)."""
