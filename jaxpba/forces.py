@@ -5,7 +5,7 @@ Body forces read the scene's masses from the :class:`~jaxpba.effects.Context`
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -121,6 +121,17 @@ class VelocityField(Effect):
 
     label = "velocity_field"
 
+    @classmethod
+    def create(cls, fn: Callable, c=1.0, params=None, *, dtype=None) -> "VelocityField":
+        """Validated field: ``fn`` callable, ``c`` finite and >= 0 (its shape against the
+        particle count and ``fn``'s output shape are checked by ``Scene.create``)."""
+        if not callable(fn):
+            raise ValueError(f"VelocityField.fn: must be callable fn(x, t, params) -> (N, 3), got {fn!r}")
+        c = jnp.asarray(c, dtype or validate.default_float())
+        validate.check_finite("VelocityField.c", c)
+        validate.check_nonnegative("VelocityField.c", c)
+        return cls(c=c, params=params, fn=fn)
+
     def force(self, x, v, t, ctx=None):
         c = jnp.asarray(self.c, x.dtype)
         c = c[:, None] if c.ndim == 1 else c
@@ -145,6 +156,15 @@ class UserForce(Effect):
 
     label = "user_force"
 
+    @classmethod
+    def create(cls, fn: Callable, params=None, *, energy_fn: Optional[Callable] = None) -> "UserForce":
+        """Validated user force (``fn``'s output shape is checked by ``Scene.create``)."""
+        if not callable(fn):
+            raise ValueError(f"UserForce.fn: must be callable fn(x, v, t, params) -> (N, 3), got {fn!r}")
+        if energy_fn is not None and not callable(energy_fn):
+            raise ValueError(f"UserForce.energy_fn: must be callable energy_fn(x, params) -> (), got {energy_fn!r}")
+        return cls(params=params, fn=fn, energy_fn=energy_fn)
+
     def force(self, x, v, t, ctx=None):
         return self.fn(x, v, t, self.params)
 
@@ -161,6 +181,13 @@ class Aging(Effect):
     name: str = struct.static_field(default="age")
 
     label = "aging"
+
+    @classmethod
+    def create(cls, name: str = "age") -> "Aging":
+        """Ages the per-particle attribute ``name`` (it must be in the state's ``attrs``)."""
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"Aging.name: must be a non-empty attribute name, got {name!r}")
+        return cls(name=name)
 
     def update_attrs(self, attrs, dt):
         attrs = dict(attrs)
