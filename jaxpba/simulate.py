@@ -140,7 +140,17 @@ def check_dt(dt) -> None:
         raise ValueError(f"dt: must be finite and > 0, got {float(val)}")
 
 
-CHECKPOINT_MODES = (False, True, "step", "frame")
+CHECKPOINT_MODES = (False, True, "step", "frame", "segments")
+
+
+def segment_frames(steps: int, save_every: int) -> int:
+    """Frames per checkpointed segment for ``checkpoint="segments"``: the segment of
+    ``m * save_every`` steps closest to sqrt(steps) (at least one frame)."""
+    n_frames = steps // save_every
+    if n_frames <= 1:
+        return max(n_frames, 1)
+    target = max(steps ** 0.5 / save_every, 1.0)
+    return int(min(max(round(target), 1), n_frames))
 
 
 def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callable, *,
@@ -153,7 +163,7 @@ def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callabl
     (None when there is no whole frame).
     """
     if checkpoint not in CHECKPOINT_MODES:
-        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
+        raise ValueError(f"checkpoint: expected False, True, 'step', 'frame' or 'segments', got {checkpoint!r}")
     body = (lambda c, _: (one(c), None))
     if checkpoint:
         body = jax.checkpoint(body, prevent_cse=False)
@@ -163,15 +173,36 @@ def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callabl
             return c
         return jax.lax.scan(body, c, None, length=n, unroll=min(unroll, n))[0]
 
+    n_frames, rest = divmod(steps, save_every)
+    chunk = max(1, round(steps ** 0.5))
+    if checkpoint == "segments" and save_every > chunk:
+        plain_run = run
+
+        def run(c, n):             # long frames: checkpointed chunks of ~sqrt(steps) steps
+            n_chunks, r = divmod(n, chunk)
+            if n_chunks > 1:
+                seg = jax.checkpoint(lambda c_, _: (plain_run(c_, chunk), None), prevent_cse=False)
+                c = jax.lax.scan(seg, c, None, length=n_chunks)[0]
+                return plain_run(c, r)
+            return plain_run(c, n)
+
     def frame(c, _):
         c = run(c, save_every)
         return c, emit(c)
 
     if checkpoint in (True, "frame"):
         frame = jax.checkpoint(frame, prevent_cse=False)
-    n_frames, rest = divmod(steps, save_every)
     out = None
-    if n_frames > 0:
+    if checkpoint == "segments" and save_every <= chunk and n_frames > 1:
+        m = segment_frames(steps, save_every)   # short frames: checkpointed groups of frames
+        n_seg, left = divmod(n_frames, m)
+        segment = jax.checkpoint(lambda c, _: jax.lax.scan(frame, c, None, length=m), prevent_cse=False)
+        carry, out = jax.lax.scan(segment, carry, None, length=n_seg)
+        out = jax.tree_util.tree_map(lambda a: a.reshape((n_seg * m,) + a.shape[2:]), out)
+        if left:
+            carry, tail = jax.lax.scan(frame, carry, None, length=left)
+            out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), out, tail)
+    elif n_frames > 0:
         carry, out = jax.lax.scan(frame, carry, None, length=n_frames)
     return run(carry, rest), out
 
@@ -220,6 +251,10 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         fewer intermediates travel through memory). ``True`` (or ``"frame"``): also
         rematerialise each saved frame's inner steps, so memory grows with
         ``steps / save_every + save_every`` states (pick ``save_every`` ~ sqrt(steps)).
+        ``"segments"``: the same two-level rematerialisation over segments of about
+        sqrt(steps) steps whatever ``save_every`` is (frames are still saved every
+        ``save_every`` steps): memory ~ 2 sqrt(steps) states plus the saved frames, and
+        on explicit stencil steps the cheapest backward (see ``bench grad``).
       check: track the first step with a non-finite state; raises
         :class:`NonFiniteError` when called outside ``jit``, else sets
         ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`). Scenes may
@@ -233,7 +268,7 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
     save_every = check_count("save_every", save_every, 1)
     unroll = check_count("unroll", unroll, 1)
     if checkpoint not in CHECKPOINT_MODES:
-        raise ValueError(f"checkpoint: expected False, True, 'step' or 'frame', got {checkpoint!r}")
+        raise ValueError(f"checkpoint: expected False, True, 'step', 'frame' or 'segments', got {checkpoint!r}")
     check_dt(dt)
     if integrator is None:
         integrator = scene.default_integrator

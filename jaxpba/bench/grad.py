@@ -6,14 +6,16 @@ gradient with respect to every spring's ks (as ``shared/peers/bench_jax_grad.py`
 Each step count runs without checkpointing (one ``lax.scan``: reverse mode stores every
 step), with ``checkpoint="step"`` (each step recomputed from its stored input state) and
 with ``checkpoint=True`` at ``save_every`` near sqrt(steps) (each segment is
-recomputed in the backward pass, so memory grows like sqrt(steps)).
+recomputed in the backward pass, so memory grows like sqrt(steps)), and with
+``checkpoint="segments"`` (the same two-level recomputation over ~sqrt(steps)-step
+segments while saving only the final state).
 
 A plain-JAX gather/scatter baseline (the peers' hand-written step, per-spring ks)
 runs in the same process at the smallest step count.
 
 Memory is XLA's own figure for the compiled program (``compiled.memory_analysis()``:
 arguments + outputs + temporaries, i.e. the buffers live at its peak), per case.
-Goals: fwd+bwd <= 2.5x fwd; peak at 10^4 steps within 4x of 10^3.
+Goals (issue 12): fwd+bwd <= 3x fwd; peak at 10^4 steps within 4x of 10^3.
 """
 from __future__ import annotations
 
@@ -73,7 +75,7 @@ def main(argv):
     state = scene.initial_state()
     results = []
     for steps in a.steps:
-        for ckpt in (False, "step", True):
+        for ckpt in (False, "step", True, "segments"):
             every = _segment(steps) if ckpt is True else steps
 
             def loss(ks, sc, st, steps=steps, every=every, ckpt=ckpt):
@@ -110,13 +112,13 @@ def main(argv):
     log(f"  fwd {1e3 * t_f:.1f} ms, fwd+bwd {1e3 * t_b:.1f} ms (x{t_b / t_f:.2f}), peak {m_b:.1f} MB")
     summary = {}
     by = {(r["steps"], r["checkpoint"]): r for r in results if r["case"] == "jaxpba_lattice"}
-    for ck in (False, "step", True):
+    for ck in (False, "step", True, "segments"):
         lo, hi = by.get((min(a.steps), ck)), by.get((max(a.steps), ck))
         if lo and hi and lo is not hi:
-            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint'}[ck]}"] = \
+            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint', 'segments': 'segments'}[ck]}"] = \
                 hi["fwd_bwd_peak_mb"] / lo["fwd_bwd_peak_mb"]
     doc = report("grad", results, summary=summary,
-                 goals={"ratio_fwd_bwd_vs_fwd": "<= 2.5", "peak_ratio_10000_vs_1000": "<= 4"})
+                 goals={"ratio_fwd_bwd_vs_fwd": "<= 3", "peak_ratio_10000_vs_1000": "<= 4"})
     if a.out:
         write_outputs("grad", doc, folder=a.out)
     return doc
