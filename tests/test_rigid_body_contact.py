@@ -17,14 +17,26 @@ CUBE = 0.2
 
 
 # ----------------------------------------------------------------- narrow phase
-def test_shape_distances_match_closed_forms():
-    rng = np.random.default_rng(0)
-    p = rng.uniform(-0.6, 0.6, (400, 3))
+NP = 400
+
+
+@pytest.fixture(scope="module")
+def narrow():
+    """Five shapes and an equal-cube (CUBE) box as shape 5, with one compiled distance of
+    NP points (shared by the narrow-phase tests)."""
     shapes = collide.ShapeSet.create([collide.box_shape((0.4, 0.6, 0.8)), collide.sphere_shape(0.3),
                                       collide.capsule_shape(0.1, 0.5), collide.cylinder_shape(0.25, 0.6),
-                                      collide.hull_shape(rb.box_mesh((0.4, 0.6, 0.8))[0])])
+                                      collide.hull_shape(rb.box_mesh((0.4, 0.6, 0.8))[0]),
+                                      collide.box_shape((CUBE,) * 3)])
+    dist = jax.jit(lambda k, x, tw: collide.distance(shapes, jnp.full((NP,), k, jnp.int32), x, tw))
+    return dist
+
+
+def test_shape_distances_match_closed_forms(narrow):
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.6, 0.6, (NP, 3))
     tw = jnp.asarray(p)          # "towards the other body" = outwards: no tie-break, the exact SDF
-    dist = jax.jit(lambda k, x: collide.distance(shapes, jnp.full((400,), k, jnp.int32), x, tw))   # one compile
+    dist = lambda k, x: narrow(k, x, tw)                       # one compile
     d = lambda k: [np.asarray(a) for a in dist(k, jnp.asarray(p))]
     h = np.array([0.2, 0.3, 0.4])
     q = np.abs(p) - h
@@ -53,13 +65,13 @@ def test_shape_distances_match_closed_forms():
         np.testing.assert_allclose(d(k)[1][ok], np.asarray(fd)[ok], atol=1e-5)
 
 
-def test_corner_on_edge_of_equal_cube_pushes_up():
+def test_corner_on_edge_of_equal_cube_pushes_up(narrow):
     # the corner of a stacked cube sits on the top edge of the one below: the face
     # normal towards the upper cube's centre (+y) wins, not the side face (+x)
-    shapes = collide.ShapeSet.create([collide.box_shape((CUBE,) * 3)])
-    p = jnp.asarray([[0.1, 0.1 - 1e-4, 0.1]])
-    phi, n = collide.distance(shapes, jnp.zeros((1,), jnp.int32), p, jnp.asarray([[0.0, 0.2, 0.0]]) - p)
-    np.testing.assert_allclose(np.asarray(n), [[0.0, 1.0, 0.0]])
+    p = np.zeros((NP, 3))                                   # the compiled batch; point 0 is the corner
+    p[0] = [0.1, 0.1 - 1e-4, 0.1]
+    phi, n = narrow(5, jnp.asarray(p), jnp.asarray([0.0, 0.2, 0.0]) - jnp.asarray(p))
+    np.testing.assert_allclose(np.asarray(n[:1]), [[0.0, 1.0, 0.0]])
     np.testing.assert_allclose(float(phi[0]), -1e-4, atol=1e-15)
 
 
@@ -76,16 +88,20 @@ def test_sweep_finds_all_pairs_and_reports_overflow():
     c = rng.uniform(0, 3, (60, 3))
     lo, hi = jnp.asarray(c - 0.25), jnp.asarray(c + 0.25)
     want = _brute(lo, hi)
-    sweep = jax.jit(broadphase.sweep_pairs, static_argnames=("capacity", "window"))
-    pr = sweep(lo, hi, capacity=256, window=59)
+
+    @jax.jit                                                          # the four sweeps in one compile
+    def sweeps(lo, hi):
+        return (broadphase.sweep_pairs(lo, hi, capacity=256, window=59),
+                broadphase.sweep_pairs(lo, hi, capacity=len(want) - 3, window=59),
+                broadphase.sweep_pairs(lo, hi, capacity=256, window=2),
+                broadphase.sweep_pairs(lo[:2], lo[:2] + 3.5, capacity=4, window=16))
+    pr, small, short, two = sweeps(lo, hi)
     got = {(int(i), int(j)) for i, j, v in zip(pr.i, pr.j, pr.valid) if v}
     assert got == want and int(pr.overflow) == 0 and int(pr.count) == len(want)
-    small = sweep(lo, hi, capacity=len(want) - 3, window=59)       # too few slots: counted
-    assert int(small.overflow) == 3 and int(small.count) == len(want)
-    short = sweep(lo, hi, capacity=256, window=2)                     # too short a window: counted
+    assert int(small.overflow) == 3 and int(small.count) == len(want)   # too few slots: counted
     got2 = {(int(i), int(j)) for i, j, v in zip(short.i, short.j, short.valid) if v}
-    assert got2 < want and int(short.overflow) > 0
-    two = sweep(lo[:2], lo[:2] + 3.5, capacity=4, window=16)          # overlapping, all pairs tested: no overflow
+    assert got2 < want and int(short.overflow) > 0                      # too short a window: counted
+    # two: overlapping, all pairs tested: no overflow
     assert int(two.count) == 1 and int(two.overflow) == 0
 
 
@@ -178,7 +194,7 @@ def test_penetration_resolved_without_energy_gain(tower, where):
         x0[1:, 1] -= 0.05
     traj = run(scene.initial_state(x=x0))
     x, ke, E = (np.asarray(a) for a in traj.frames)
-    E_rest = float(scene.energy(scene.initial_state(x=rest)))
+    E_rest = float(np.sum(np.asarray(scene.mass) * G * rest[:, 1]))   # at rest: potential m g y only
     assert (x[:, :, 1] - rest[None, :, 1]).max() < 1e-3          # never rises more than 1 mm above rest
     np.testing.assert_allclose(x[-1], rest, atol=1e-3)             # ends at rest on the surface
     assert ke.max() < 1e-3                                       # pushed out, not launched
@@ -235,7 +251,7 @@ def test_cloth_dropped_on_free_box_pushes_it_and_conserves_momentum():
     save = lambda s: (scene.linear_momentum(s), s.rigid.P[0], gap(s), jnp.max(jnp.abs(s.rigid.L)))
     P, Pb, g, spin = (np.asarray(a) for a in jaxpba.simulate(scene, s0, DT, 300, save_every=10, save=save).frames)
     t = DT * 10 * np.arange(P.shape[0])                         # frame 0 is the initial state
-    P0 = np.asarray(scene.linear_momentum(s0))
+    P0 = P[0]                                                   # frame 0: the initial state's momentum
     np.testing.assert_allclose(P, P0 + np.outer(t, [0.0, -G * M, 0.0]), atol=1e-10)
     free_fall = -G * 1.0 * t
     assert (free_fall - Pb[:, 1]).max() > 0.03                   # the box was pushed down by the cloth

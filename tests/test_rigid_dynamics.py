@@ -1,5 +1,7 @@
 """Free rigid-body dynamics through jaxpba.simulate: conservation, the tennis-racket
 flip, free fall with spin, the explicit gyroscopic term gaining energy."""
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,7 +46,14 @@ def run(top):
 def test_torque_free_stable_step_conserves_L_and_energy(top, run, diag):
     # fast spin about the unstable middle axis: flips repeatedly (the hard case)
     s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
-    traj = run("implicit_midpoint", 10_000, 100)(top, s0, 1e-2)
+    # 10 000 steps as ten chained runs of the 1000-step rollout the other tests compile
+    parts = [run("implicit_midpoint", 1000, 100)(top, s0, 1e-2)]
+    for _ in range(9):
+        parts.append(run("implicit_midpoint", 1000, 100)(top, parts[-1].final, 1e-2))
+    frames = jax.tree_util.tree_map(lambda *a: jnp.concatenate([a[0]] + [b[1:] for b in a[1:]]),
+                                    *[p.frames for p in parts])
+    traj = types.SimpleNamespace(frames=frames)
+    assert frames.q.shape[0] == 101 and float(frames.t[-1]) == pytest.approx(100.0)
     L = np.asarray(traj.frames.L[:, 0])
     rel = np.abs(L - L[0]).max() / np.linalg.norm(L[0])
     assert rel < 1e-10
@@ -97,8 +106,8 @@ def test_tennis_racket_flip_only_about_middle_axis():
     scene = rb.RigidScene.create([rb.custom(1.0, I0)] * 3)
     w0 = np.array([[10.0, eps, eps], [eps, 10.0, eps], [eps, eps, 10.0]])
     s0 = scene.initial_state(x=np.zeros((3, 3)), omega=w0)
-    traj = jax.jit(lambda s: jaxpba.simulate(scene, s, 5e-3, 2000, save_every=10))(s0)
-    wb = np.asarray(jax.jit(jax.vmap(scene.body_omega))(traj.frames))  # (F, 3 bodies, 3)
+    traj = jaxpba.simulate(scene, s0, 5e-3, 2000, save_every=10, save=lambda s: scene.body_omega(s))
+    wb = np.asarray(traj.frames)                            # (F, 3 bodies, 3) body-frame omega
     ratio = np.stack([wb[:, k, k] / w0[k, k] for k in range(3)], axis=1)
     assert ratio[:, 1].min() < -0.9                         # middle axis flips over
     assert ratio[:, 0].min() > 0.95 and ratio[:, 2].min() > 0.95

@@ -20,7 +20,8 @@ def setup():
         traj = jaxpba.simulate(scene, s, 1e-2, 60, save_every=60)
         return (jnp.sum(traj.final.x * jnp.array([1.0, 2.0, 3.0]))
                 + jnp.sum(traj.final.q * jnp.array([1.0, -1.0, 2.0, 0.5])))
-    return scene, jax.jit(loss), jax.jit(jax.grad(loss, argnums=(0, 1)))
+    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))     # one compile: the gradient and the differences
+    return scene, lambda sc, v: vg(sc, v)[0], lambda sc, v: vg(sc, v)[1]
 
 
 def _fd(f, eps=1e-6):

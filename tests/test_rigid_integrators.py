@@ -27,21 +27,43 @@ def test_shared_names_resolve_to_objects():
         rb.ImplicitMidpoint(max_substeps=0)
 
 
-def test_free_fall_of_a_spinning_box_with_forward_and_backward_euler():
+@jax.jit
+def _energies(scene, frames):
+    """Per-frame (total energy (F,), kinetic (F, B), rotational kinetic 0.5 L.omega (F, B))."""
+    rot = lambda s: 0.5 * jnp.sum(s.L * scene.omega(s), -1)
+    return jax.vmap(scene.energy)(frames), jax.vmap(scene.kinetic_energy)(frames), jax.vmap(rot)(frames)
+
+
+X0, V0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
+
+
+@pytest.fixture(scope="module")
+def euler_pair():
+    """One compiled rollout per Euler method, shared by the free-fall and top tests.
+    Body 0: a spinning box in free fall. Body 1: an asymmetric top; gravity acts at its
+    centre of mass (no torque), so its rotation is that of a torque-free top. The bodies
+    do not interact."""
+    bodies = [rb.box((0.1, 0.3, 0.6), density=700.0), rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))]
+    scene = rb.RigidScene.create(bodies, effects=[rb.Gravity.create()])
+    s0 = scene.initial_state(x=[X0, np.zeros(3)], v=[V0, np.zeros(3)], omega=[[3.0, -8.0, 5.0], [0.3, 5.0, 0.2]])
+    core = rb.RigidScene.create(bodies, effects=[jaxpba.Gravity.create()])
+    np.testing.assert_allclose(core.wrench(s0)[0], scene.wrench(s0)[0], rtol=1e-7)   # core gravity accepted
+    out = {name: jaxpba.simulate(scene, s0, 1e-2, 200, integrator=name, save_every=10)
+           for name in ("explicit_euler", "implicit_euler")}
+    return scene, s0, out
+
+
+def test_free_fall_of_a_spinning_box_with_forward_and_backward_euler(euler_pair):
     # x_n against x0 + v0 t + g t^2 / 2: forward Euler lags by g dt t / 2, backward Euler
     # leads by g dt t / 2 (constant force); L stays constant. (symplectic_euler's kick-drift
     # and rk4's exactness are pinned in test_rigid_dynamics.)
-    scene = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[rb.Gravity.create()])
-    core = rb.RigidScene.create([rb.box((0.1, 0.3, 0.6), density=700.0)], effects=[jaxpba.Gravity.create()])
-    x0, v0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
-    s0 = scene.initial_state(x=[x0], v=[v0], omega=[[3.0, -8.0, 5.0]])
-    np.testing.assert_allclose(core.wrench(s0)[0], scene.wrench(s0)[0], rtol=1e-7)   # core gravity accepted
-    dt, n = 1e-2, 50
+    scene, s0, out = euler_pair
+    dt = 1e-2
     offset = {"explicit_euler": -0.5, "implicit_euler": 0.5}
     for name in offset:
-        tr = jaxpba.simulate(scene, s0, dt, n, integrator=name, save_every=10)
+        tr = out[name]
         t = np.asarray(tr.times)[:, None]
-        expect = x0 + v0 * t + 0.5 * G * t ** 2 + offset[name] * G * dt * t
+        expect = X0 + V0 * t + 0.5 * G * t ** 2 + offset[name] * G * dt * t
         np.testing.assert_allclose(np.asarray(tr.frames.x[:, 0]), expect, rtol=0, atol=1e-9, err_msg=name)
         L = np.asarray(tr.frames.L[:, 0])
         np.testing.assert_allclose(L, np.broadcast_to(L[0], L.shape), rtol=0, atol=1e-10, err_msg=name)
@@ -63,7 +85,7 @@ def test_oscillator_energy_factors_of_each_shared_name(oscillator):
     h2 = (w * dt) ** 2
     for name in COMMON:
         tr = jaxpba.simulate(scene, s0, dt, n, integrator=name)
-        E = np.asarray(jax.vmap(scene.energy)(tr.frames))
+        E = np.asarray(_energies(scene, tr.frames)[0])
         k = np.arange(n + 1)
         if name == "explicit_euler":                   # gains exactly (1 + h^2 w^2) per step
             np.testing.assert_allclose(E, E[0] * (1 + h2) ** k, rtol=1e-10)
@@ -75,16 +97,16 @@ def test_oscillator_energy_factors_of_each_shared_name(oscillator):
             assert 0 < 1 - E[-1] / E[0] < 1e-3
 
 
-def test_torque_free_top_with_forward_and_backward_euler():
-    top = rb.RigidScene.create([rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))])
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 5.0, 0.2]])
+def test_torque_free_top_with_forward_and_backward_euler(euler_pair):
+    scene, s0, runs = euler_pair                       # the top is body 1
     out = {}
     for name in ("explicit_euler", "implicit_euler"):
-        tr = jaxpba.simulate(top, s0, 1e-2, 200, integrator=name, save_every=10)
-        L = np.asarray(tr.frames.L[:, 0])
+        tr = runs[name]
+        L = np.asarray(tr.frames.L[:, 1])
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-12, name   # no torque: L exact
-        out[name] = np.asarray(jax.vmap(top.kinetic_energy)(tr.frames)[:, 0])
-    E0 = float(top.kinetic_energy(s0)[0])
+        out[name] = np.asarray(_energies(scene, tr.frames)[2][:, 1])         # rotational kinetic energy
+    E0 = float(0.5 * jnp.sum(s0.L[1] * scene.omega(s0)[1]))
+    assert out["explicit_euler"][0] == pytest.approx(E0, rel=1e-14)
     assert np.all(np.diff(out["implicit_euler"]) < 0)                  # backward Euler damps...
     assert out["implicit_euler"][-1] > 0.5 * E0                         # ...and stays bounded
     assert np.all(np.diff(out["explicit_euler"]) > 0)                  # forward Euler gains
@@ -97,7 +119,7 @@ def test_implicit_euler_gradients_match_finite_differences(oscillator):
         f = jaxpba.simulate(scene, s0.replace(P=v * scene.mass[:, None]), 0.05, 40, integrator="implicit_euler").final
         return f.x[0, 0] + f.x[0, 1] ** 2
     v0 = jnp.array([[0.2, 0.5, 0.0]])
-    g = jax.grad(loss)(v0)
+    g = jax.jit(jax.grad(loss))(v0)           # one XLA program for the forward and the backward pass
     for k in range(2):
         e = jnp.zeros_like(v0).at[0, k].set(1e-6)
         np.testing.assert_allclose(g[0, k], (loss(v0 + e) - loss(v0 - e)) / 2e-6, rtol=1e-6)
@@ -115,7 +137,7 @@ def test_implicit_midpoint_keeps_energy_at_dt_omega_5():
     for integ, ok in ((rb.ImplicitMidpoint(), True), (rb.ImplicitMidpoint(max_substeps=1), False)):
         with pytest.warns(UserWarning, match="exceeds 1") if not ok else _nowarn():
             tr = jaxpba.simulate(scene, s0, 1.0, 10, integrator=integ)
-        E = np.asarray(jax.vmap(scene.kinetic_energy)(tr.frames))
+        E = np.asarray(_energies(scene, tr.frames)[1])
         err = np.abs(E / E[0] - 1).max()
         L = np.asarray(tr.frames.L)
         assert np.abs(L - L[0]).max() < 1e-12
@@ -164,6 +186,15 @@ def test_preflight_names_the_mismatch():
         jaxpba.simulate(mixed, ms, 1e-3, 2, integrator="rk4")
 
 
+@jax.jit
+def _report(scene, frames, times):
+    """jaxpba.diagnostics, the energy and (rigid scenes) the per-body kinetic energy per
+    frame, in one compiled call per scene structure (eager vmaps dispatch op by op)."""
+    d = jaxpba.diagnostics(scene, types.SimpleNamespace(frames=frames, times=times))
+    ke = jax.vmap(scene.kinetic_energy)(frames) if isinstance(scene, rb.RigidScene) else None
+    return d, jax.vmap(scene.energy)(frames), ke
+
+
 def test_diagnostics_of_rigid_and_mixed_scenes_match_energy():
     spring = rb.PointSprings.create((0,), [[0.05, 0.0, 0.0]], (1,), np.zeros((1, 3)), ks=20.0, kd=0.0, rest=0.4)
     rigid = rb.RigidScene.create([rb.box((0.1, 0.2, 0.3), mass=1.0), rb.sphere(0.1, mass=2.0)],
@@ -171,10 +202,10 @@ def test_diagnostics_of_rigid_and_mixed_scenes_match_energy():
     rs = rigid.initial_state(x=[[0.0, 1.0, 0.0], [0.5, 1.2, 0.0]], v=[[0.0, 1.0, 0.0], [0.3, 0.0, 0.0]],
                              omega=[[1.0, 2.0, 0.5], [0.0, 0.0, 0.0]])
     tr = jaxpba.simulate(rigid, rs, 1e-2, 20, save_every=5)
-    d = jaxpba.diagnostics(rigid, tr)
-    E = np.asarray(jax.vmap(rigid.energy)(tr.frames))
+    d, E, K = _report(rigid, tr.frames, tr.times)
+    E = np.asarray(E)
     np.testing.assert_allclose(d["total"], E, rtol=1e-12)
-    np.testing.assert_allclose(d["kinetic"], np.asarray(jax.vmap(rigid.kinetic_energy)(tr.frames)).sum(1), rtol=1e-12)
+    np.testing.assert_allclose(d["kinetic"], np.asarray(K).sum(1), rtol=1e-12)
     np.testing.assert_allclose(d["potential"], d["gravity"] + d["point_springs"], rtol=1e-12)
     np.testing.assert_allclose(d["gravity"][0], 9.8 * (1.0 * 1.0 + 2.0 * 1.2), rtol=1e-12)
     P = np.asarray(d["linear_momentum"])
@@ -187,7 +218,7 @@ def test_diagnostics_of_rigid_and_mixed_scenes_match_energy():
     ms = mixed.initial_state(particles.initial_state(np.array([[1.0, 1.0, 0.0]])), rs)
     later = ms.replace(rigid=tr.final, t=tr.final.t)                  # two frames, no mixed compile
     frames = jax.tree_util.tree_map(lambda *a: jnp.stack(a), ms, later)
-    dm = jaxpba.diagnostics(mixed, types.SimpleNamespace(frames=frames, times=frames.t))
-    np.testing.assert_allclose(dm["total"], np.asarray(jax.vmap(mixed.energy)(frames)), rtol=1e-12)
+    dm, Em, _ = _report(mixed, frames, frames.t)
+    np.testing.assert_allclose(dm["total"], np.asarray(Em), rtol=1e-12)
     np.testing.assert_allclose(dm["kinetic_rigid"], np.asarray(d["kinetic"])[[0, -1]], rtol=1e-12)
     assert {"kinetic_particles", "kinetic_rigid", "rigid_gravity", "coupling", "gravity"} <= set(dm)

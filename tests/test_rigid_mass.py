@@ -49,7 +49,7 @@ def test_inertia_transforms_under_rotation_of_mesh():
 def test_mesh_mass_properties_are_differentiable():
     V, F = rb.box_mesh((1.0, 1.0, 1.0))
     # d(mass)/d(vertices) integrates to the outward area vectors: d vol / d(scale) = 3 vol
-    g = jax.grad(lambda v: rb.mesh_mass_properties(v, F, 1.0, validate=False).mass)(jnp.asarray(V))
+    g = jax.jit(jax.grad(lambda v: rb.mesh_mass_properties(v, F, 1.0, validate=False).mass))(jnp.asarray(V))
     assert np.all(np.isfinite(g))
     np.testing.assert_allclose(np.sum(g * V), 3.0, rtol=1e-12)
 
