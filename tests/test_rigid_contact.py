@@ -119,38 +119,38 @@ def test_penalty_contact_bounce_and_gradients(penalty):
     assert abs(float(gv[0, 1])) > 1e-3                       # useful: the bounce depends on v0
 
 
-def test_impulse_contact_vmapped_ensemble():
-    # convex mesh bodies (a tetrahedron): its vertices collide; vmap over drop heights
+@pytest.fixture(scope="module")
+def tet_ensemble():
+    """A float32 scene of a convex mesh body (a tetrahedron: its vertices collide), vmapped
+    over four drop heights: one compiled rollout for the ensemble and float32 tests."""
+    f32 = jnp.float32
     V = 0.3 * np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     tet = rb.from_mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]), density=500.0)
     scene = rb.RigidScene.create([tet], effects=[rb.Gravity.create()],
-                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.2, friction=0.5))
-    heights = jnp.array([0.3, 0.5, 0.8, 1.0])
+                                 contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.2, friction=0.5),
+                                 dtype=f32)
+    heights = jnp.array([0.3, 0.5, 0.8, 1.0], f32)
     s0 = scene.initial_state(x=[[0.0, 0.5, 0.0]], omega=[[1.0, 2.0, 0.5]])
 
     def one(h):
         out = jaxpba.simulate(scene, s0.replace(x=s0.x.at[0, 1].set(h)), 2e-3, 1000).final
-        return out, scene.min_gap(out)
-    out, gaps = jax.jit(jax.vmap(one))(heights)
+        return out, scene.min_gap(out), jnp.sum(scene.kinetic_energy(out))
+    return jax.jit(jax.vmap(one))(heights)
+
+
+def test_impulse_contact_vmapped_ensemble(tet_ensemble):
+    # vmap over drop heights: every member comes to rest on the ground
+    out, gaps, _ = tet_ensemble
     np.testing.assert_allclose(gaps, 0.0, atol=1e-5)                  # resting on the ground
     assert np.abs(np.asarray(out.P)).max() < 1e-5 and np.abs(np.asarray(out.L)).max() < 1e-5
 
 
-def test_float32_scene_stays_float32_and_rests():
+def test_float32_scene_stays_float32_and_rests(tet_ensemble):
+    out, gaps, ke = tet_ensemble
     f32 = jnp.float32
-    scene = rb.RigidScene.create([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity.create()],
-                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.3, friction=0.6), dtype=f32)
-    s0 = scene.initial_state(x=[[0.0, 0.5, 0.0]], q=rb.quat.from_axis_angle(jnp.array([1.0, 0.0, 1.0]), 0.5)[None],
-                          omega=[[1.0, 2.0, 0.0]])
-
-    @jax.jit                                       # one compile: the rollout and its checks
-    def run(s):
-        out = jaxpba.simulate(scene, s, 2e-3, 1000).final
-        return out, jnp.sum(scene.kinetic_energy(out)), scene.min_gap(out)
-    out, ke, gap = run(s0)
-    assert all(a.dtype == f32 for a in jax.tree_util.tree_leaves((out, ke, gap)))
-    assert float(ke) < 1e-6
-    assert abs(float(gap)) < 1e-4
+    assert all(a.dtype == f32 for a in jax.tree_util.tree_leaves((out, gaps, ke)))
+    assert np.asarray(ke).max() < 1e-6
+    assert np.abs(np.asarray(gaps)).max() < 1e-4
     np.testing.assert_allclose(np.linalg.norm(np.asarray(out.q), axis=-1), 1.0, atol=1e-6)
 
 
