@@ -108,21 +108,33 @@ def test_sweep_finds_all_pairs_and_reports_overflow():
 # ---------------------------------------------------------- the impulse solver
 @pytest.fixture(scope="module")
 def spheres():
-    bodies = [rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=3.0)]
-    contact = rb.BodyContact.create(bodies, colliders=(), restitution=0.5, friction=0.3, bounce_speed=0.01)
+    # three spheres and one pair slot, warning on overflow: the head-on test parks the
+    # third far away (at most one pair, no overflow), the overflow test overlaps all three
+    # (one compiled rollout for both)
+    bodies = [rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=3.0), rb.sphere(0.1, mass=1.0)]
+    contact = rb.BodyContact.create(bodies, colliders=(), restitution=0.5, friction=0.3, bounce_speed=0.01,
+                                    pair_capacity=1, check=True)
     return rb.RigidScene.create(bodies, contact=contact, integrator="symplectic_euler")
+
+
+FAR = [5.0, 5.0, 5.0]
 
 
 def test_head_on_spheres_conserve_momentum_with_restitution(spheres):
     e = 0.5
-    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]], v=[[2.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
-    f = jaxpba.simulate(spheres, s0, DT, 400).final
+    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], FAR], v=[[2.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0] * 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)            # one pair, one slot: no overflow
+        f = jaxpba.simulate(spheres, s0, DT, 400).final
+        jax.block_until_ready(f.x)
+        jax.effects_barrier()
     v = np.asarray(f.P) / np.asarray(spheres.mass)[:, None]
     np.testing.assert_allclose(np.asarray(f.P).sum(0), np.asarray(s0.P).sum(0), atol=1e-12)
     np.testing.assert_allclose(v[1, 0] - v[0, 0], e * 3.0, rtol=1e-9)      # separation = e x approach
-    np.testing.assert_allclose(v[:, 1:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(v[:2, 1:], 0.0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(f.L), 0.0, atol=1e-12)          # central impact: no spin
     assert float(f.x[1, 0] - f.x[0, 0]) > 0.2                             # apart, not through
+    np.testing.assert_allclose(np.asarray(f.x[2]), FAR, atol=1e-12)       # the parked one untouched
 
 
 def test_body_contact_validation(spheres):
@@ -138,21 +150,20 @@ def test_body_contact_validation(spheres):
         rb.RigidScene.create(bodies[:1], contact=c)
     with pytest.raises(ValueError, match=r"'rk4' cannot run impulse contact \(BodyContact\)"):
         rb.RigidScene.create(bodies, contact=c, integrator="rk4")
-    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    s0 = spheres.initial_state(x=[[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], FAR])
     assert isinstance(s0.contact, bc.ContactCache)
     spheres.preflight(s0, DT)                                       # the warm start belongs to the state
     with pytest.raises(ValueError, match="state.contact: not the warm start"):
         spheres.preflight(s0.replace(contact=None), DT)
 
 
-def test_overflow_warns_with_check():
-    bodies = [rb.sphere(0.1, mass=1.0)] * 3
-    contact = rb.BodyContact.create(bodies, colliders=(), pair_capacity=1, check=True)
-    scene = rb.RigidScene.create(bodies, contact=contact, integrator="symplectic_euler")
+def test_overflow_warns_with_check(spheres):
+    scene = spheres                                               # pair_capacity=1, check=True
+    contact = scene.contact
     s0 = scene.initial_state(x=[[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.3, 0.0, 0.0]])
     assert contact.report(scene, s0)["overflow"] == 1             # 2 overlapping pairs, 1 slot
     with pytest.warns(RuntimeWarning, match="did not fit the broad phase"):
-        jax.block_until_ready(jax.jit(lambda s: scene.step(s, DT))(s0).x)
+        jax.block_until_ready(jaxpba.simulate(scene, s0, DT, 400).final.x)
         jax.effects_barrier()
 
 

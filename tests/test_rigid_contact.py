@@ -53,36 +53,44 @@ def test_box_dropped_on_ground_rests_on_a_face(ground_boxes):
     np.testing.assert_allclose(final.x[0, 1], BOX[k] / 2, atol=1e-6)
 
 
-def test_sphere_bounces_to_restitution_height():
+@pytest.fixture(scope="module")
+def spheres():
+    """One compiled rollout (vmapped over two contact materials) for the bounce and spin
+    tests: three spheres over a ground at y = -2 with a fixed sphere (radius 1) at the
+    origin. Material 0 (restitution 0, friction 0.8): sphere 0 rolls off the fixed
+    sphere, sphere 1 spins on the ground. Material 1 (restitution 0.6, friction 0.5,
+    bounce speed 0.05): sphere 2 is dropped from 1 m onto the ground. Frames every step:
+    positions, velocities, angular velocities (2, F, 3, 3)."""
+    obstacle = jaxpba.Sphere.create([0.0, 0.0, 0.0], 1.0)
+    ground = rb.Plane.create(offset=-2.0)
+    scene = rb.RigidScene.create([rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=1.0), rb.sphere(0.1, density=1000.0)],
+                                 effects=[rb.Gravity.create()],
+                                 contact=rb.ImpulseContact.create((ground, obstacle), restitution=0.0, friction=0.8))
+    bouncy = rb.ImpulseContact.create((ground, obstacle), restitution=0.6, friction=0.5, bounce_speed=0.05)
+    materials = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), scene.contact, bouncy)
+    s0 = scene.initial_state(x=[[0.35, 1.05, 0.0], [3.0, -1.8, 0.0], [5.0, -2.0 + 1.0 + 0.1, 0.0]],
+                             omega=[[0.0, 0.0, 0.0], [0.0, 0.0, -20.0], [0.0, 0.0, 0.0]])
+    save = lambda s: (s.x, scene.velocity(s), scene.omega(s))
+    run = jax.jit(jax.vmap(lambda c: jaxpba.simulate(scene.replace(contact=c), s0, 1e-3, 1200, save=save).frames))
+    return [np.asarray(a) for a in run(materials)]
+
+
+def test_sphere_bounces_to_restitution_height(spheres):
     e, h0, r = 0.6, 1.0, 0.1
-    scene = rb.RigidScene.create([rb.sphere(r, density=1000.0)], effects=[rb.Gravity.create()],
-                          contact=rb.ImpulseContact.create((rb.Plane.create(),), restitution=e, friction=0.5, bounce_speed=0.05))
-    s0 = scene.initial_state(x=[[0.0, h0 + r, 0.0]])
-    y = np.asarray(jax.jit(lambda s: jaxpba.simulate(scene, s, 1e-3, 1200, save=lambda s: s.x[0, 1]).frames)(s0)) - r
+    y = spheres[0][1, :, 2, 1] + 2.0 - r                    # material 1, sphere 2: height above the ground
     i = int(np.argmin(y[:600]))                             # first impact ~ 0.45 s
     assert y[i] > -1e-9
     np.testing.assert_allclose(y[i:].max(), e * e * h0, rtol=0.02)
 
 
-def test_sphere_collider_and_spin_transfer_with_friction():
+def test_sphere_collider_and_spin_transfer_with_friction(spheres):
     # a ball rolling off a fixed sphere stays outside it; a spinning ball dropped on a
-    # rough ground picks up linear velocity from its spin (Coulomb friction)
-    obstacle = jaxpba.Sphere.create([0.0, 0.0, 0.0], 1.0)
-    scene = rb.RigidScene.create([rb.sphere(0.1, mass=1.0), rb.sphere(0.1, mass=1.0)], effects=[rb.Gravity.create()],
-                          contact=rb.ImpulseContact.create((rb.Plane.create(offset=-2.0), obstacle),
-                                                    restitution=0.0, friction=0.8))
-    s0 = scene.initial_state(x=[[0.35, 1.05, 0.0], [3.0, -1.8, 0.0]], omega=[[0.0, 0.0, 0.0], [0.0, 0.0, -20.0]])
-
-    @jax.jit
-    def roll(s):
-        tr = jaxpba.simulate(scene, s, 1e-3, 800, save_every=10, save=lambda s: s.x[0])   # body 0
-        return tr.frames, tr.final, scene.velocity(tr.final), scene.omega(tr.final)
-
-    xs, final, v, w = roll(s0)
-    d = np.linalg.norm(np.asarray(xs), axis=1)
+    # rough ground picks up linear velocity from its spin (Coulomb friction); 0.8 s
+    xs, v, w = (a[0, :801] for a in spheres)                # material 0
+    d = np.linalg.norm(xs[:, 0], axis=1)
     assert d.min() > 1.1 - 1e-4                             # never inside the obstacle
-    assert float(final.x[0, 0]) > 0.6                       # rolled off to the side
-    v, w = np.asarray(v)[1], np.asarray(w)[1]
+    assert float(xs[-1, 0, 0]) > 0.6                        # rolled off to the side
+    v, w = v[-1, 1], w[-1, 1]
     assert v[0] > 0.5                                       # spin turned into forward motion
     np.testing.assert_allclose(v[0], -w[2] * 0.1, rtol=1e-3)  # rolling without slipping
 

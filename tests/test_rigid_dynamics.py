@@ -1,7 +1,5 @@
 """Free rigid-body dynamics through jaxpba.simulate: conservation, the tennis-racket
 flip, free fall with spin, the explicit gyroscopic term gaining energy."""
-import types
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,99 +13,90 @@ I0 = np.diag([1.0, 2.0, 3.0])          # asymmetric top, kg m^2
 
 @pytest.fixture(scope="module")
 def top():
-    return rb.RigidScene.create([rb.custom(1.0, I0)])
+    # three copies of the top (the tennis-racket test spins each about another axis; the
+    # other tests look at body 0): one scene structure for every test below
+    return rb.RigidScene.create([rb.custom(1.0, I0)] * 3)
 
 
-@pytest.fixture(scope="module")
-def diag(top):
-    """Jitted per-frame diagnostics: (kinetic energy (F,), world L rebuilt as R I0 omega_b (F, 3))."""
-    @jax.jit
-    def f(frames):
-        ke = jax.vmap(top.kinetic_energy)(frames)[:, 0]
-        Lb = jax.vmap(lambda s: jnp.einsum("ij,bj->bi", top.inertia[0], top.body_omega(s)))(frames)[:, 0]
-        return ke, rb.quat.rotate(frames.q[:, 0], Lb)
-    return f
+def _spin(top, w):
+    return top.initial_state(x=np.zeros((3, 3)), omega=np.broadcast_to(w, (3, 3)))
 
 
 @pytest.fixture(scope="module")
 def run(top):
-    """Compiled rollouts shared by the tests: get(integrator, steps, save_every)(scene, state, dt)."""
-    cache = {}
+    """run(integrator, s0, dt, chunks=1): chunks x 1000 steps (one compiled 1000-step
+    rollout per integrator, run again from its end), frames every 10 steps: (states,
+    kinetic energy (F, 3), world L rebuilt as R I0 omega_b (F, 3, 3), body omega (F, 3, 3))."""
+    def save(s):
+        wb = top.body_omega(s)
+        return s, top.kinetic_energy(s), rb.quat.rotate(s.q, jnp.einsum("ij,bj->bi", I0, wb)), wb
 
-    def get(integrator, steps, save_every):
-        key = (integrator, steps, save_every)
-        if key not in cache:
-            cache[key] = jax.jit(lambda sc, s, dt: jaxpba.simulate(sc, s, dt, steps, integrator=integrator,
-                                                                   save_every=save_every))
-        return cache[key]
+    def get(integrator, s0, dt, chunks=1):
+        parts = [jaxpba.simulate(top, s0, dt, 1000, integrator=integrator, save_every=10, save=save)]
+        for _ in range(chunks - 1):
+            parts.append(jaxpba.simulate(top, parts[-1].final, dt, 1000, integrator=integrator, save_every=10,
+                                         save=save))
+        return jax.tree_util.tree_map(lambda *a: np.concatenate([a[0]] + [b[1:] for b in a[1:]]),
+                                      *[p.frames for p in parts])
     return get
 
 
-def test_torque_free_stable_step_conserves_L_and_energy(top, run, diag):
-    # fast spin about the unstable middle axis: flips repeatedly (the hard case)
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
-    # 10 000 steps as ten chained runs of the 1000-step rollout the other tests compile
-    parts = [run("implicit_midpoint", 1000, 100)(top, s0, 1e-2)]
-    for _ in range(9):
-        parts.append(run("implicit_midpoint", 1000, 100)(top, parts[-1].final, 1e-2))
-    frames = jax.tree_util.tree_map(lambda *a: jnp.concatenate([a[0]] + [b[1:] for b in a[1:]]),
-                                    *[p.frames for p in parts])
-    traj = types.SimpleNamespace(frames=frames)
-    assert frames.q.shape[0] == 101 and float(frames.t[-1]) == pytest.approx(100.0)
-    L = np.asarray(traj.frames.L[:, 0])
+def test_torque_free_stable_step_conserves_L_and_energy(top, run):
+    # fast spin about the unstable middle axis: flips repeatedly (the hard case); 10 000 steps
+    frames, E, Lw, _ = run("implicit_midpoint", _spin(top, [0.3, 10.0, 0.2]), 1e-2, chunks=10)
+    assert frames.q.shape[0] == 1001 and float(frames.t[-1]) == pytest.approx(100.0)
+    L = np.asarray(frames.L[:, 0])
     rel = np.abs(L - L[0]).max() / np.linalg.norm(L[0])
     assert rel < 1e-10
     # L recomputed from orientation and body angular velocity: R I0 omega_b
-    E, Lw = map(np.asarray, diag(traj.frames))
+    E, Lw = E[:, 0], Lw[:, 0]
     assert np.abs(Lw - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
     assert (E.max() - E[0]) / E[0] < 1e-12                 # not growing
     assert abs(E[-1] - E[0]) / E[0] < 1e-12
-    qn = np.linalg.norm(np.asarray(traj.frames.q[:, 0]), axis=-1)
+    qn = np.linalg.norm(np.asarray(frames.q[:, 0]), axis=-1)
     np.testing.assert_allclose(qn, 1.0, atol=1e-14)
 
 
-def test_explicit_gyroscopic_term_gains_energy(top, run, diag):
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[0.3, 10.0, 0.2]])
-    exp_ = run("explicit_gyroscopic", 1000, 100)(top, s0, 1e-2)
-    st = run("implicit_midpoint", 1000, 100)(top, s0, 1e-2)
-    E_exp = np.asarray(diag(exp_.frames)[0])
-    E_st = np.asarray(diag(st.frames)[0])
+def test_explicit_gyroscopic_term_gains_energy(top, run):
+    s0 = _spin(top, [0.3, 10.0, 0.2])
+    exp_ = run("explicit_gyroscopic", s0, 1e-2)
+    st = run("implicit_midpoint", s0, 1e-2)
+    E_exp = exp_[1][::10, 0]                                # every 100 steps
+    E_st = st[1][::10, 0]
     assert np.all(np.diff(E_exp) > 0)                       # monotone gain
     assert E_exp[-1] / E_exp[0] > 1.5
     assert abs(E_st[-1] / E_st[0] - 1) < 1e-12
-    L = np.asarray(exp_.frames.L[:, 0])
+    L = np.asarray(exp_[0].L[:, 0])
     assert np.linalg.norm(L[-1] - L[0]) / np.linalg.norm(L[0]) > 0.1  # and loses L conservation
 
 
 def test_symplectic_euler_and_rk4_step_world_L(top, run):
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
+    s0 = _spin(top, [1.0, 0.5, 2.0])
     for name in ("symplectic_euler", "rk4", "implicit_midpoint"):
-        traj = run(name, 1000, 100)(top, s0, 1e-2)
-        L = np.asarray(traj.frames.L[:, 0])
+        L = np.asarray(run(name, s0, 1e-2)[0].L[:, 0])
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-10
 
 
 def test_rk4_and_stable_converge_at_their_order(top, run):
     # orientation error at T = 1 s for dt = 0.01 and 0.005 against rk4 at dt = 0.001,
-    # reusing the compiled 1000-step rollouts (frames every 100 steps)
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
-    ref = run("rk4", 1000, 100)(top, s0, 1e-3).frames.q[10]            # t = 1.0
+    # reusing the compiled 1000-step rollouts (frames every 10 steps)
+    s0 = _spin(top, [1.0, 0.5, 2.0])
+    ref = run("rk4", s0, 1e-3)[0].q[100, :1]                            # t = 1.0
     err = {}
     for name in ("rk4", "implicit_midpoint"):
-        qa = run(name, 1000, 100)(top, s0, 1e-2).frames.q[1]           # t = 1.0
-        qb = run(name, 1000, 100)(top, s0, 5e-3).frames.q[2]           # t = 1.0
+        qa = run(name, s0, 1e-2)[0].q[10, :1]                           # t = 1.0
+        qb = run(name, s0, 5e-3)[0].q[20, :1]                           # t = 1.0
         err[name] = [float(rb.quat.angle_between(q, ref)[0]) for q in (qa, qb)]
     assert 13 < err["rk4"][0] / err["rk4"][1] < 19            # 2^4: fourth order
     assert 3.6 < err["implicit_midpoint"][0] / err["implicit_midpoint"][1] < 4.4    # 2^2: second order (implicit midpoint)
 
 
-def test_tennis_racket_flip_only_about_middle_axis():
+def test_tennis_racket_flip_only_about_middle_axis(top, run):
     eps = 0.1
-    scene = rb.RigidScene.create([rb.custom(1.0, I0)] * 3)
     w0 = np.array([[10.0, eps, eps], [eps, 10.0, eps], [eps, eps, 10.0]])
-    s0 = scene.initial_state(x=np.zeros((3, 3)), omega=w0)
-    traj = jaxpba.simulate(scene, s0, 5e-3, 2000, save_every=10, save=lambda s: scene.body_omega(s))
-    wb = np.asarray(traj.frames)                            # (F, 3 bodies, 3) body-frame omega
+    s0 = top.initial_state(x=np.zeros((3, 3)), omega=w0)
+    wb = run("implicit_midpoint", s0, 5e-3, chunks=2)[3]     # (F, 3 bodies, 3) body-frame omega, 2000 steps
+    assert wb.shape[0] == 201
     ratio = np.stack([wb[:, k, k] / w0[k, k] for k in range(3)], axis=1)
     assert ratio[:, 1].min() < -0.9                         # middle axis flips over
     assert ratio[:, 0].min() > 0.95 and ratio[:, 2].min() > 0.95
@@ -151,10 +140,10 @@ def test_point_force_gives_torque_and_damping_decays():
 
 
 def test_vmap_over_scenes_and_no_unused_effects_in_jaxpr(top):
-    s0 = top.initial_state(x=[[0.0, 0.0, 0.0]], omega=[[1.0, 0.5, 2.0]])
-    masses = jnp.array([[1.0], [2.0], [3.0]])
+    s0 = _spin(top, [1.0, 0.5, 2.0])
+    masses = jnp.array([[1.0] * 3, [2.0] * 3, [3.0] * 3])
     fn = jax.jit(jax.vmap(lambda m: jaxpba.simulate(top.replace(mass=m), s0.replace(P=s0.P + 1.0), 1e-2, 10).final.x))
     x = np.asarray(fn(masses))
-    np.testing.assert_allclose(x[:, 0, 0], 0.1 / np.asarray(masses[:, 0]), rtol=1e-12)
+    np.testing.assert_allclose(x[:, :, 0], 0.1 / np.asarray(masses), rtol=1e-12)
     text = str(jax.make_jaxpr(lambda s: top.step(s, 1e-2, "implicit_midpoint"))(s0))
     assert "logistic" not in text and "scatter" not in text     # no contact, no spring code

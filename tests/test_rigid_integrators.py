@@ -29,63 +29,91 @@ def test_shared_names_resolve_to_objects():
 
 @jax.jit
 def _energies(scene, frames):
-    """Per-frame (total energy (F,), kinetic (F, B), rotational kinetic 0.5 L.omega (F, B))."""
+    """Per frame: total energy (F,), kinetic (F, B), rotational kinetic 0.5 L.omega (F, B),
+    and each effect's potential energy (dict of (F,))."""
     rot = lambda s: 0.5 * jnp.sum(s.L * scene.omega(s), -1)
-    return jax.vmap(scene.energy)(frames), jax.vmap(scene.kinetic_energy)(frames), jax.vmap(rot)(frames)
+    return (jax.vmap(scene.energy)(frames), jax.vmap(scene.kinetic_energy)(frames), jax.vmap(rot)(frames),
+            jax.vmap(scene.energies)(frames))
 
 
 X0, V0 = np.array([0.0, 10.0, 0.0]), np.array([1.0, 3.0, -0.5])
+M_OSC, W_OSC = 2.0, 3.0
+STEPS = 40               # every rollout in this group: 40 steps, every step saved (one compile per method)
 
 
 @pytest.fixture(scope="module")
-def euler_pair():
-    """One compiled rollout per Euler method, shared by the free-fall and top tests.
-    Body 0: a spinning box in free fall. Body 1: an asymmetric top; gravity acts at its
-    centre of mass (no torque), so its rotation is that of a torque-free top. The bodies
-    do not interact."""
-    bodies = [rb.box((0.1, 0.3, 0.6), density=700.0), rb.custom(1.0, np.diag([1.0, 2.0, 3.0]))]
-    scene = rb.RigidScene.create(bodies, effects=[rb.Gravity.create()])
-    s0 = scene.initial_state(x=[X0, np.zeros(3)], v=[V0, np.zeros(3)], omega=[[3.0, -8.0, 5.0], [0.3, 5.0, 0.2]])
-    core = rb.RigidScene.create(bodies, effects=[jaxpba.Gravity.create()])
+def trio():
+    """Three bodies that do not interact, under gravity, shared by the free-fall, top,
+    oscillator and gradient tests (one compiled 40-step rollout per method):
+
+    body 0: a spinning box in free fall;
+    body 1: an asymmetric top; gravity acts at its centre of mass (no torque), so it
+      rotates as a torque-free top;
+    body 2: a body on a zero-length spring (ks [N/m]) from its centre to the origin: a
+      linear oscillator with omega^2 = ks / M about its equilibrium M g / ks below the
+      origin (constant force: the shifted oscillator is the same linear system), no torque.
+    """
+    spring = rb.PointSprings.create((2,), np.zeros((1, 3)), (-1,), np.zeros((1, 3)), ks=M_OSC * W_OSC ** 2, rest=0.0)
+    bodies = [rb.box((0.1, 0.3, 0.6), density=700.0), rb.custom(1.0, np.diag([1.0, 2.0, 3.0])),
+              rb.custom(M_OSC, np.diag([1.0, 2.0, 3.0]))]
+    scene = rb.RigidScene.create(bodies, effects=[rb.Gravity.create(), spring])
+    s0 = scene.initial_state(x=[X0, np.zeros(3), [0.3, -0.1, 0.2]], v=[V0, np.zeros(3), [0.0, 0.5, 0.0]],
+                             omega=[[3.0, -8.0, 5.0], [0.3, 5.0, 0.2], [0.0, 0.0, 0.0]])
+    core = rb.RigidScene.create(bodies, effects=[jaxpba.Gravity.create(), spring])
     np.testing.assert_allclose(core.wrench(s0)[0], scene.wrench(s0)[0], rtol=1e-7)   # core gravity accepted
-    out = {name: jaxpba.simulate(scene, s0, 1e-2, 200, integrator=name, save_every=10)
-           for name in ("explicit_euler", "implicit_euler")}
-    return scene, s0, out
+    return scene, s0
 
 
-def test_free_fall_of_a_spinning_box_with_forward_and_backward_euler(euler_pair):
+def _chained(scene, s0, dt, chunks, name):
+    """chunks x STEPS steps of ``name`` (the compiled STEPS-step rollout run again from its
+    end), frames every 10 steps."""
+    parts = [jaxpba.simulate(scene, s0, dt, STEPS, integrator=name)]
+    for _ in range(chunks - 1):
+        parts.append(jaxpba.simulate(scene, parts[-1].final, dt, STEPS, integrator=name))
+    frames = jax.tree_util.tree_map(lambda *a: jnp.concatenate([a[0]] + [b[1:] for b in a[1:]])[::10],
+                                    *[p.frames for p in parts])
+    return types.SimpleNamespace(frames=frames, times=frames.t)
+
+
+@pytest.fixture(scope="module")
+def euler_runs(trio):
+    # 200 steps of dt = 0.01 with each Euler method (free fall and top)
+    scene, s0 = trio
+    return {name: _chained(scene, s0, 1e-2, 5, name) for name in ("explicit_euler", "implicit_euler")}
+
+
+def test_free_fall_of_a_spinning_box_with_forward_and_backward_euler(trio, euler_runs):
     # x_n against x0 + v0 t + g t^2 / 2: forward Euler lags by g dt t / 2, backward Euler
     # leads by g dt t / 2 (constant force); L stays constant. (symplectic_euler's kick-drift
     # and rk4's exactness are pinned in test_rigid_dynamics.)
-    scene, s0, out = euler_pair
     dt = 1e-2
     offset = {"explicit_euler": -0.5, "implicit_euler": 0.5}
     for name in offset:
-        tr = out[name]
+        tr = euler_runs[name]
         t = np.asarray(tr.times)[:, None]
+        assert t.shape == (21, 1) and t[-1, 0] == pytest.approx(2.0)
         expect = X0 + V0 * t + 0.5 * G * t ** 2 + offset[name] * G * dt * t
         np.testing.assert_allclose(np.asarray(tr.frames.x[:, 0]), expect, rtol=0, atol=1e-9, err_msg=name)
         L = np.asarray(tr.frames.L[:, 0])
         np.testing.assert_allclose(L, np.broadcast_to(L[0], L.shape), rtol=0, atol=1e-10, err_msg=name)
 
 
-@pytest.fixture(scope="module")
-def oscillator():
-    # a body on a zero-length spring (ks [N/m]) from its centre to the origin: a linear
-    # oscillator with omega^2 = ks / M, no torque
-    M, w = 2.0, 3.0
-    spring = rb.PointSprings.create((0,), np.zeros((1, 3)), (-1,), np.zeros((1, 3)), ks=M * w * w, rest=0.0)
-    scene = rb.RigidScene.create([rb.custom(M, np.diag([1.0, 2.0, 3.0]))], effects=[spring])
-    return scene, scene.initial_state(x=[[0.3, -0.1, 0.2]], v=[[0.0, 0.5, 0.0]]), w
+def _oscillator_start(scene, s0):
+    # the oscillator runs use dt = 0.05: bodies 0 and 1 without spin (dt |omega| stays small)
+    return s0.replace(L=s0.L * 0.0)
 
 
-def test_oscillator_energy_factors_of_each_shared_name(oscillator):
-    scene, s0, w = oscillator
-    dt, n = 0.05, 40
+def test_oscillator_energy_factors_of_each_shared_name(trio):
+    scene, s0 = trio
+    s0 = _oscillator_start(scene, s0)
+    w, dt, n = W_OSC, 0.05, STEPS
     h2 = (w * dt) ** 2
+    # energy of the oscillator about its equilibrium: kinetic + spring + gravity + (M g)^2 / 2 ks
+    shift = (M_OSC * G[1]) ** 2 / (2 * M_OSC * w * w)
     for name in COMMON:
         tr = jaxpba.simulate(scene, s0, dt, n, integrator=name)
-        E = np.asarray(_energies(scene, tr.frames)[0])
+        _, ke, _, pot = _energies(scene, tr.frames)
+        E = np.asarray(ke[:, 2] + pot["point_springs"] + M_OSC * -G[1] * tr.frames.x[:, 2, 1]) + shift
         k = np.arange(n + 1)
         if name == "explicit_euler":                   # gains exactly (1 + h^2 w^2) per step
             np.testing.assert_allclose(E, E[0] * (1 + h2) ** k, rtol=1e-10)
@@ -97,11 +125,11 @@ def test_oscillator_energy_factors_of_each_shared_name(oscillator):
             assert 0 < 1 - E[-1] / E[0] < 1e-3
 
 
-def test_torque_free_top_with_forward_and_backward_euler(euler_pair):
-    scene, s0, runs = euler_pair                       # the top is body 1
+def test_torque_free_top_with_forward_and_backward_euler(trio, euler_runs):
+    scene, s0 = trio                                   # the top is body 1
     out = {}
     for name in ("explicit_euler", "implicit_euler"):
-        tr = runs[name]
+        tr = euler_runs[name]
         L = np.asarray(tr.frames.L[:, 1])
         assert np.abs(L - L[0]).max() / np.linalg.norm(L[0]) < 1e-12, name   # no torque: L exact
         out[name] = np.asarray(_energies(scene, tr.frames)[2][:, 1])         # rotational kinetic energy
@@ -112,12 +140,14 @@ def test_torque_free_top_with_forward_and_backward_euler(euler_pair):
     assert np.all(np.diff(out["explicit_euler"]) > 0)                  # forward Euler gains
 
 
-def test_implicit_euler_gradients_match_finite_differences(oscillator):
-    scene, s0, _ = oscillator
+def test_implicit_euler_gradients_match_finite_differences(trio):
+    scene, s0 = trio
+    s0 = _oscillator_start(scene, s0)
 
-    def loss(v):           # the oscillator test's rollout (compiled once)
-        f = jaxpba.simulate(scene, s0.replace(P=v * scene.mass[:, None]), 0.05, 40, integrator="implicit_euler").final
-        return f.x[0, 0] + f.x[0, 1] ** 2
+    def loss(v):           # the oscillator test's rollout (compiled once); v: the oscillator's velocity
+        f = jaxpba.simulate(scene, s0.replace(P=s0.P.at[2].set(v[0] * M_OSC)), 0.05, STEPS,
+                            integrator="implicit_euler").final
+        return f.x[2, 0] + f.x[2, 1] ** 2
     v0 = jnp.array([[0.2, 0.5, 0.0]])
     g = jax.jit(jax.grad(loss))(v0)           # one XLA program for the forward and the backward pass
     for k in range(2):
