@@ -323,8 +323,12 @@ class BodyContact(MaterialFields):
         material = ImpulseMaterial.create(restitution=restitution, friction=friction, bounce_speed=bounce_speed,
                                           correction=correction, recovery_speed=recovery_speed, slop=slop,
                                           dtype=dtype, owner="BodyContact")
+        from ..simulate import check_count
+        iterations = check_count("BodyContact.iterations", iterations, 1)
+        push_iterations = check_count("BodyContact.push_iterations", push_iterations, 1)
+        window = check_count("BodyContact.window", window, 1)
         out = cls(shapes=shapes, colliders=colliders, material=material, margin=jnp.asarray(margin, dtype),
-                  iterations=int(iterations), push_iterations=int(push_iterations),
+                  iterations=iterations, push_iterations=push_iterations,
                   pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
                   contact_capacity=int(contact_capacity or max(16 * B, 64)), warn=bool(check))
         out.check_params()

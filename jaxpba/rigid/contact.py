@@ -161,6 +161,9 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
 
 
 def _material(name, restitution, friction, extra):
+    for nm, val in (("restitution", restitution), ("friction", friction)) + tuple(extra):
+        if V.shape_of(val) != ():
+            raise ValueError(f"{name}.{nm}: must be a scalar, got shape {V.shape_of(val)}")
     for nm, val in (("friction", friction),) + tuple(extra):
         V.check_finite(f"{name}.{nm}", val)
         V.check_nonnegative(f"{name}.{nm}", val)
@@ -199,12 +202,12 @@ class ImpulseContact(MaterialFields):
         colliders = check_colliders("ImpulseContact.colliders", colliders)
         if not colliders:
             raise ValueError("ImpulseContact.colliders: no colliders given")
-        if int(iterations) < 1:
-            raise ValueError(f"ImpulseContact.iterations: must be >= 1, got {iterations}")
+        from ..simulate import check_count
+        iterations = check_count("ImpulseContact.iterations", iterations, 1)
         material = ImpulseMaterial.create(restitution=restitution, friction=friction, bounce_speed=bounce_speed,
                                           correction=correction, recovery_speed=recovery_speed, slop=slop,
                                           owner="ImpulseContact")
-        return cls(colliders=colliders, material=material, iterations=int(iterations))
+        return cls(colliders=colliders, material=material, iterations=iterations)
 
     def check(self, num_bodies=None):
         """Validate parameters (host side; called by the scene builder)."""

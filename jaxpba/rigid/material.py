@@ -53,6 +53,8 @@ class ImpulseMaterial:
         """Host-side checks: every field finite and >= 0, restitution and correction <= 1."""
         for name in FIELDS:
             val = getattr(self, name)
+            if V.shape_of(val) != ():
+                raise ValueError(f"{owner}.{name}: must be a scalar, got shape {V.shape_of(val)}")
             V.check_finite(f"{owner}.{name}", val)
             if name in ("restitution", "correction"):
                 if not V.is_tracer(val) and not 0.0 <= float(np.asarray(val)) <= 1.0:
