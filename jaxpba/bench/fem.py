@@ -148,6 +148,33 @@ def _tip_traj(scene, st, tip, T, dt, integ, frames=20):
     return np.asarray(y), best, dt, steps, comp
 
 
+_DYN_CACHE = {}
+
+
+def _tip_traj_dynamic(scene, st, tip, T, dt, integ, frames=20):
+    """:func:`_tip_traj` with the steps per frame and dt traced (a loop of one-step
+    ``simulate`` calls), so every dt of a sweep shares one compile: for the implicit solver,
+    whose rollout compiles for far longer than it runs. Same frames, same arithmetic."""
+    import jaxpba as jp
+    save_every = max(1, int(round(T / (dt * frames))))
+    steps = save_every * frames
+    dt = T / steps
+    key = (id(scene), integ, frames)
+    if key not in _DYN_CACHE:
+        def run(sc, s, dt, k):
+            def frame(s, _):
+                s = jax.lax.fori_loop(0, k, lambda i, q: jp.simulate(sc, q, dt, 1, integrator=integ,
+                                                                      save_every=1).final, s)
+                return s, jnp.mean(s.x[tip, 1])
+            y = jax.lax.scan(frame, s, None, length=frames)[1]
+            return jnp.concatenate([jnp.mean(s.x[tip, 1])[None], y])
+        _DYN_CACHE[key] = jax.jit(run)
+    f = _DYN_CACHE[key]
+    args = (scene, st, jnp.asarray(dt, st.x.dtype), jnp.asarray(save_every, jnp.int32))
+    comp, best, y = compile_and_run(f, *args, repeats=1)
+    return np.asarray(y), best, dt, steps, comp
+
+
 T_BEAM = 0.5
 BOUND_M = 1.0
 STABILITY = (f"finite, and no vertex further than {BOUND_M:g} m (the beam's length) from its rest position "
@@ -206,16 +233,18 @@ def bench_work_precision(quick, *, stability=True, grad=True):
     scale = np.abs(ref).max()
     log(f"fem: work-precision reference ({mesh.num_elements} tets), max tip {scale:.3f} m")
     sweeps = {"fem_implicit_euler": [1e-2, 3e-3, 1e-3] if quick else [2e-2, 1e-2, 3e-3, 1e-3, 3e-4],
-              "symplectic_euler": [1e-3, 5e-4, 2.5e-4] if quick else [2e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4]}
+              "symplectic_euler": [1e-3, 5e-4, 2.5e-4] if quick else [1.5e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4]}
     for name, integ in (("fem_implicit_euler", implicit), ("symplectic_euler", "symplectic_euler")):
         recs = []
         for dt in sweeps[name]:
             with np.errstate(all="ignore"):
-                y, wall, dt, steps, comp = _tip_traj(scene, st, tip, T, dt, integ)
+                traj = _tip_traj_dynamic if name == "fem_implicit_euler" else _tip_traj
+                y, wall, dt, steps, comp = traj(scene, st, tip, T, dt, integ)
                 err = float(np.abs(y - ref[: len(y)]).max()) if np.isfinite(y).all() else float("inf")
             recs.append({"case": "work_precision_dt", "problem": "cantilever_dt", "method": name,
                          "tets": mesh.num_elements, "dt": dt, "steps": steps, "error_m": err,
-                         "rel_error": err / scale, "wall_s": wall, "compile_s": comp})
+                         "rel_error": err / scale, "wall_s": wall, "compile_s": comp,
+                         "traced_steps": name == "fem_implicit_euler"})
             log(f"fem: {name} dt={dt:.1e}: error {err:.2e} m, {wall * 1e3:.0f} ms")
         res += recs
         summ = {"kind": "method_summary", "problem": "cantilever_dt", "method": name,
