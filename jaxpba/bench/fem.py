@@ -190,7 +190,7 @@ PROBLEM_TEXT = {
                        "frames from the finest mesh [m] (spatial error; the finest mesh is the reference).",
 }
 GRADIENT = "d(squared tip-trajectory error)/d(Young's modulus scale), cantilever_dt"
-DEFAULT = ("symplectic_euler", "the particle Scene default that FEM meshes use (jaxpba.Scene.create(integrator=...))")
+DEFAULT = ("symplectic_euler", "the particle Scene default that FEM meshes use, jaxpba.Scene.create(integrator=...)")
 
 
 def _beam_stable_fn(scene, st, integ):

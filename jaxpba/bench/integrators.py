@@ -81,7 +81,7 @@ PROBLEM_TEXT = {
 }
 GRADIENT_PROBLEM = "spring_chain"   # the oscillator's 40 us forward would time dispatch, not the method
 GRADIENT = "d(squared final-position error)/d(particle mass scale)"
-DEFAULT = ("symplectic_euler", "the particle/spring Scene default (jaxpba.Scene.create(integrator=...))")
+DEFAULT = ("symplectic_euler", "the particle/spring Scene default, jaxpba.Scene.create(integrator=...)")
 
 
 def _stable_fn(scene, st, T, method, L):

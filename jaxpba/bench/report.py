@@ -460,18 +460,20 @@ WHY = {
                    "the stiffest spring (about 2/omega) rather than by the damping. RK4 and Verlet are more "
                    "accurate per step, but animation runs at the largest step that is stable, where first order "
                    "is enough and the cheapest stable simulated second wins.",
-    "rigid": "The implicit midpoint rule conserves the kinetic energy and both angular momenta of a free "
-             "body exactly (a quadratic-invariant-preserving, second-order method), so a spinning body neither "
-             "gains energy nor drifts off its momentum at any step size; the explicit methods either gain "
-             "energy (explicit Euler) or lose the body-frame momentum near the unstable axis.",
+    "rigid": "The implicit midpoint rule is second order and preserves quadratic invariants, so for a free "
+             "body it keeps the kinetic energy and the angular momentum's magnitude (to its solver tolerance) "
+             "at every step size: a spinning body neither gains energy nor tumbles off its momentum, where "
+             "explicit Euler gains energy and symplectic Euler's error saturates near the unstable axis. RK4 "
+             "is more accurate per step on this smooth problem but drifts in energy over long runs.",
     "fem": "FEM meshes are particle scenes, so they inherit the particle default. At animation resolutions "
-           "symplectic Euler's cheap steps beat the implicit solver's Newton/CG steps wherever the stable step "
+           "symplectic Euler's cheap steps beat the implicit solver's Newton/CG steps wherever its stable step "
            "is acceptable; FEMImplicitEuler is the choice once the mesh is stiff or fine enough that the "
-           "explicit limit is too small (its stable step is unbounded, at heavy damping).",
-    "fluids": "Grid fluids are limited by the Courant number and by spatial error, not by the time "
-              "integrator: with the limiter-stabilised van Leer advection explicit Euler is stable at Courant "
-              "numbers near the limit and the error is dominated by the grid, so a more accurate integrator "
-              "buys little at a higher cost per step.",
+           "explicit limit is too small (its step is not limited by stability; it damps the motion).",
+    "fluids": "The default pairs explicit Euler with van Leer's limited (TVD) advection: one advection and one "
+              "projection per step, and no new extrema in the advected velocity or smoke, which keeps "
+              "under-resolved plumes and high-Reynolds flows from oscillating. Taylor-Green is smooth and "
+              "viscous, the case where the unlimited central scheme with RK2/RK4 is more accurate and may take "
+              "a larger step; the numbers below measure accuracy on smooth flow, not robustness at sharp fronts.",
 }
 
 
@@ -504,7 +506,7 @@ def _why_default(fam, meta_, analyses) -> List[str]:
     dm = d.get("method")
     if not dm:
         return []
-    out = [f"**Why `{dm}` is the default** ({d.get('where', 'family default')}). " + WHY.get(fam, "")]
+    out = [f"**Why `{dm}` is the default** ({d.get('where', 'the family default')}). " + WHY.get(fam, "")]
     for (f, prob), a in analyses.items():
         if f != fam:
             continue

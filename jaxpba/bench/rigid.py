@@ -64,7 +64,7 @@ GRADIENT = "d(squared error of the rotated body axes at T)/d(inertia scale), at 
 # value-and-grad of a 1000-step rigid rollout compiles for ~10 s a method: the default and
 # one explicit method only
 GRAD_METHODS = ("implicit_midpoint", "symplectic_euler")
-DEFAULT = ("implicit_midpoint", "the RigidScene default (jaxpba.rigid.RigidScene.create(integrator=...))")
+DEFAULT = ("implicit_midpoint", "the RigidScene default, jaxpba.rigid.RigidScene.create(integrator=...)")
 
 
 def _stable_fn(scene, s0, method):
