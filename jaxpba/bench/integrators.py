@@ -7,8 +7,11 @@ Two problems, float64:
 * ``spring_chain``: 8 particles, 7 springs (ks = 100 N), gravity, first particle pinned,
   to T = 1 s, against RK4 at dt = 1e-5 s.
 
-For each integrator and a sweep of dt: the max position error at T [m] and the wall
-time of the whole (compiled) run [s]. Writes ``integrators.json``, ``integrators.md``
+For each integrator and a sweep of dt: the max position error at T [m], the wall time of
+the whole (compiled) run [s] and its compile time. Per method (``method_summaries``): the
+largest stable dt by bisection (:mod:`jaxpba.bench.stability`; criterion in
+:data:`STABILITY`), the scene's ``stable_dt`` estimate, and on the chain the cost of
+value-and-grad w.r.t. the particle mass over the forward. Writes ``integrators.json``, ``integrators.md``
 (table) and ``integrators.png`` (log-log error against time) to the output folder.
 """
 from __future__ import annotations
@@ -61,7 +64,7 @@ def _run(scene, st, T, dt, method):
     dt = T / steps  # land exactly on T
     integ = _integ(method)
     f = jax.jit(lambda s, st: simulate(s, st, dt, steps, integrator=integ, save_every=steps).final.x)
-    compile_s, best, out = compile_and_run(f, scene, st, repeats=3)
+    compile_s, best, out = compile_and_run(f, scene, st, repeats=1, min_time=0.1)  # slow runs once
     return best, np.asarray(out), steps, dt, compile_s
 
 
@@ -139,17 +142,18 @@ def main(argv):
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     sweeps = {"damped_oscillator": [0.1, 0.03, 0.01, 0.003, 0.001],
-              "spring_chain": [3e-3, 1e-3, 3e-4, 1e-4, 3e-5]}
+              "spring_chain": [1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5]}
     hi = {"damped_oscillator": 4.0, "spring_chain": 0.5}
     if a.quick:
-        sweeps = {k: v[1:-1] if len(v) > 3 else v for k, v in sweeps.items()}
+        sweeps = {k: v[1:4] for k, v in sweeps.items()}
     results, summaries = [], []
     for prob, make in PROBLEMS.items():
         log(f"integrators: {prob} reference")
         scene, st, T, ref = make()
         for method in METHODS:
             recs = []
-            for dt in sweeps[prob]:
+            # implicit Euler's Newton steps cost ~100x: its finest chain step would take most of the run
+            for dt in [d for d in sweeps[prob] if method != "implicit_euler" or d >= 1e-4]:
                 log(f"integrators: {prob} {method} dt={dt}")
                 with np.errstate(all="ignore"):
                     wall, out, steps, dt, comp = _run(scene, st, T, dt, method)
