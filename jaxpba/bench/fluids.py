@@ -102,7 +102,8 @@ PROBLEM_TEXT = {PROBLEM: "Periodic 2D Taylor-Green vortex on [0, 2 pi)^2 (unit p
                          f"n x n cells with dt = {COURANT} h (Courant number {COURANT}, capped at 0.9 of the "
                          "scheme's advection + viscosity stability estimate), to t = 0.5 s, float64. Error: largest "
                          "face-velocity difference from the analytic decaying vortex at t = 0.5 [m/s]; a sweep over n "
-                         "refines space and time together. Methods are advection scheme / time integrator."}
+                         "refines space and time together, so the fitted order is in dt as dt falls with h (dt = "
+                         f"{COURANT} h until the viscous cap). Methods are advection scheme / time integrator."}
 STABILITY = (f"on the {STAB_N}^2 grid: finite, and the peak speed never above {BOUND:g}x its initial value within "
              "the horizon (the exact flow only decays)")
 GRADIENT = f"d(squared velocity error at t = 0.5)/d(viscosity scale), {STAB_N}^2 grid"
