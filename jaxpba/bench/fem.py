@@ -261,7 +261,7 @@ def bench_work_precision(quick, *, stability=True, grad=True):
         summaries.append(summ)
     # resolution sweep with the default integrator at one dt for every mesh: half the finest
     # mesh's estimated stable step; error vs the finest mesh
-    ns = [1, 2, 3] if quick else [1, 2, 3, 4, 5]
+    ns = [1, 2, 3] if quick else [1, 2, 3, 4]
     scenes = {k: _beam_scene(k, np.float64) for k in ns}
     dt_mesh = 0.5 * float(scenes[ns[-1]][1].stable_dt("symplectic_euler"))
     trajs = {}
