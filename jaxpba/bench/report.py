@@ -464,7 +464,8 @@ WHY = {
              "body it keeps the kinetic energy and the angular momentum's magnitude (to its solver tolerance) "
              "at every step size: a spinning body neither gains energy nor tumbles off its momentum, where "
              "explicit Euler gains energy and symplectic Euler's error saturates near the unstable axis. RK4 "
-             "is more accurate per step on this smooth problem but drifts in energy over long runs.",
+             "is more accurate per step on this smooth, contact-free problem (and may be the fastest to a "
+             "target here), but conserves neither invariant exactly and has a finite stable step.",
     "fem": "FEM meshes are particle scenes, so they inherit the particle default. At animation resolutions "
            "symplectic Euler's cheap steps beat the implicit solver's Newton/CG steps wherever its stable step "
            "is acceptable; FEMImplicitEuler is the choice once the mesh is stiff or fine enough that the "

@@ -59,7 +59,7 @@ PROBLEM_TEXT = {PROBLEM: "A torque-free asymmetric rigid body, I0 = diag(1, 2, 3
                          "Error: orientation angle at T between the run and an RK4 reference at dt = 1e-4 s [rad] "
                          "(RK4 at dt = 2e-4 s differs from it by the reference-check figure in rigid.json)."}
 BOUND = 2.0
-STABILITY = f"finite, and kinetic energy never above {BOUND:g}x its initial value within the horizon (it is conserved exactly)"
+STABILITY = f"finite, and kinetic energy never above {BOUND:g}x its initial value within the horizon (the exact motion conserves it)"
 GRADIENT = "d(squared error of the rotated body axes at T)/d(inertia scale), at dt = 0.01 s"
 # value-and-grad of a 1000-step rigid rollout compiles for ~10 s a method: the default and
 # one explicit method only
