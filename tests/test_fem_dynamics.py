@@ -20,17 +20,44 @@ def run(scene, state, dt, steps, integ=IMPLICIT):
     return jp.simulate(scene, state, dt, steps, integrator=integ, save_every=steps).final
 
 
+def advance(scene, state, dt, steps, integ=IMPLICIT, every=5):
+    """States after every ``every`` steps up to ``steps`` (one compile per scene structure and
+    ``every``, whatever ``steps`` is: each FEM implicit compile costs ~15 s here)."""
+    n, rest = divmod(steps, every)
+    assert rest == 0, (steps, every)
+    out = []
+    for _ in range(n):
+        state = run(scene, state, dt, every, integ)
+        out.append(state)
+    return out
+
+
 def _scene(mesh, model, *, E=1e3, nu=0.3, rho=10.0, alpha=0.0, beta=0.0, gravity=None, pinned=None,
-           ground=False, Fp_inv=None):
+           ground=False, Fp_inv=None, damping=None):
+    """damping=True keeps a RayleighDamping effect even at alpha = beta = 0 (same structure)."""
     el = fem.Elastic.create(mesh, model=model, youngs=E, poisson=nu, density=rho, Fp_inv=Fp_inv)
     m = fem.lumped_mass(mesh, el.material.density)
     effects = [el]
-    if alpha or beta:
-        effects.append(fem.RayleighDamping.create(el, m, alpha, beta))
+    if damping or alpha or beta:
+        effects.append(fem.RayleighDamping.create(el, m, alpha, beta, use_alpha=True if damping else None))
     if gravity is not None:
         effects.append(jp.Gravity.create(gravity, dtype=np.float64))
     return jp.Scene.create(np.asarray(mesh.embed()), mass=np.asarray(m), pinned=pinned, effects=effects,
-                           colliders=[jp.GroundPlane.create()] if ground else [], dtype=np.float64)
+                           colliders=[jp.HardContact.create(dtype=np.float64)] if ground else [], dtype=np.float64)
+
+
+# One 2D scene structure (3x3 triangles, stable neo-Hookean, mass-proportional damping,
+# gravity, ground) shared by the squashed-mesh, energy and ground-drop tests: the squashed
+# and energy tests sit far above the ground with zero gravity (and the energy test with zero
+# damping), so the shared pieces change nothing there. Each test sets its own values.
+RECT = dict(nx=3, ny=3)
+HIGH = 2.0          # [m] height of the meshes that must not touch the ground
+
+
+def _rect_scene(size=(1.0, 1.0), origin=(0.0, HIGH), *, E=1e3, rho=10.0, alpha=0.0, g=0.0):
+    mesh = fem.rectangle(RECT["nx"], RECT["ny"], size=size, origin=origin, dtype=F64)
+    return mesh, _scene(mesh, "stable_neo_hookean", E=E, rho=rho, alpha=alpha, gravity=(0, g, 0), ground=True,
+                        damping=True)
 
 
 def _signed_volumes(mesh, x):
@@ -44,57 +71,74 @@ def test_inverted_tet_recovers(model):
     scene = _scene(mesh, model, alpha=2.0)
     x0 = mesh.rest.at[3, 2].set(-0.5)              # pushed through the opposite face
     assert float(_signed_volumes(mesh, x0)[0]) < 0
-    x = run(scene, scene.initial_state(positions=x0), 0.02, 150).x
+    x = advance(scene, scene.initial_state(positions=x0), 0.02, 150, every=150)[-1].x
     assert np.isfinite(np.asarray(x)).all()
     el = scene.effects[0]
     assert float(_signed_volumes(mesh, x)[0]) > 0.9
     assert float(el.energy(x)) < 1e-3 * float(el.energy(x0))
 
 
-@pytest.mark.parametrize("model", ["stable_neo_hookean"])
-def test_squashed_mesh_recovers(model):
-    mesh = fem.rectangle(3, 3, dtype=F64)
-    scene = _scene(mesh, model, alpha=2.0)
-    x0 = mesh.embed().at[:, 1].set(0.0)                  # squashed flat: J = 0 everywhere
-    x0 = x0.at[5, 1].set(-0.05)                          # and one vertex through: inverted elements
-    x = run(scene, scene.initial_state(positions=x0), 0.02, 200).x
+def test_squashed_mesh_recovers():
+    mesh, scene = _rect_scene(alpha=2.0)
+    x0 = mesh.embed().at[:, 1].set(HIGH)                 # squashed flat: J = 0 everywhere
+    x0 = x0.at[5, 1].set(HIGH - 0.05)                    # and one vertex through: inverted elements
+    x = advance(scene, scene.initial_state(positions=x0), 0.02, 200)[-1].x
     assert np.isfinite(np.asarray(x)).all()
     J = _signed_volumes(mesh, x)
     assert float(J.min()) > 0.9 and float(J.max()) < 1.1
     np.testing.assert_allclose(x[:, 2], 0.0)             # 2D mesh stays in its plane
 
 
+@jax.jit
+def _energy_jit(scene, s):
+    return 0.5 * jnp.sum(scene.mass[:, None] * s.v ** 2) + scene.effects[0].energy(s.x)
+
+
 def _energy(scene, s):
-    return 0.5 * float(jnp.sum(scene.mass[:, None] * s.v ** 2)) + float(scene.effects[0].energy(s.x))
+    """Kinetic + elastic energy [J] (the energy test's scene has no gravity and no damping)."""
+    return float(_energy_jit(scene, s))
+
+
+SYM_EVERY = 100     # symplectic steps per call, shared by the energy and drop tests
 
 
 def test_implicit_dissipates_symplectic_bounded():
-    mesh = fem.rectangle(3, 2, size=(1.0, 0.6), dtype=F64)
-    scene = _scene(mesh, "stable_neo_hookean")
-    X = mesh.embed()
+    mesh, scene = _rect_scene(size=(1.0, 0.6))            # undamped (alpha = 0), no gravity, far above ground
+    X = mesh.embed() - jnp.asarray([0.0, HIGH, 0.0])
     v0 = jnp.stack([0.3 * (X[:, 0] - 0.5), -0.2 * X[:, 1], 0 * X[:, 0]], 1)   # a breathing mode
     s0 = scene.initial_state(velocities=v0)
     e0 = _energy(scene, s0)
-    imp = jp.simulate(scene, s0, 0.01, 60, integrator=IMPLICIT, save_every=5)
-    e_imp = [_energy(scene, imp.frame(k)) for k in range(imp.num_frames)]
+    e_imp = [e0] + [_energy(scene, s) for s in advance(scene, s0, 0.01, 60)]   # every 5 steps
     assert all(b <= a * (1 + 1e-9) for a, b in zip(e_imp, e_imp[1:]))
     assert e_imp[-1] < 0.9 * e0
-    sym = jp.simulate(scene, s0, 2e-4, 3000, integrator="symplectic_euler", save_every=100)
-    e_sym = np.array([_energy(scene, sym.frame(k)) for k in range(sym.num_frames)])
+    sym = advance(scene, s0, 2e-4, 3000, "symplectic_euler", every=SYM_EVERY)
+    e_sym = np.array([e0] + [_energy(scene, s) for s in sym])
     assert np.abs(e_sym / e0 - 1).max() < 0.05
+    assert float(jnp.min(sym[-1].x[:, 1])) > 1.0          # never near the ground
 
 
-def _cantilever_tip(n, E=1e4, nu=0.3, P=1e-3, L=1.0, h=0.1):
-    mesh = fem.beam(n, L, h, dim=2, dtype=F64)
+def _cantilever_tips(ns, E=1e4, nu=0.3, P=1e-3, L=1.0, h=0.1):
+    """Tip deflections [m] of cantilevers meshed with ``n`` cells through the thickness, for
+    each n in ``ns``, all in ONE mesh (the beams side by side, 2 h apart, unconnected): one
+    equilibrium solve and one compile for every resolution. Returns (tips, info)."""
+    verts, elems, pinned, tips, off, y = [], [], [], [], 0, 0.0
+    for n in ns:
+        m = fem.beam(n, L, h, dim=2, dtype=F64)
+        X = np.asarray(m.rest) + [0.0, y]
+        verts.append(X)
+        elems.append(np.asarray(m.elements) + off)
+        pinned.append(off + np.flatnonzero(X[:, 0] <= 1e-9))
+        tips.append(off + np.flatnonzero(np.abs(X[:, 0] - L) < 1e-9))
+        off, y = off + len(X), y + 3 * h
+    mesh = fem.Mesh.create(np.concatenate(verts), np.concatenate(elems), dtype=F64)
     el = fem.Elastic.create(mesh, model="linear", youngs=E, poisson=nu)
     X = np.asarray(mesh.rest)
-    pinned = np.flatnonzero(X[:, 0] <= 1e-9)
-    tip = np.flatnonzero(np.abs(X[:, 0] - L) < 1e-9)
     f = np.zeros_like(X)
-    f[tip, 1] = -P / tip.size
-    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, pinned=pinned, f_ext=f))(mesh.rest, f)
-    assert bool(info["converged"]) and int(info["newton"]) <= 3, info     # linear: converged in <= 3 iterations
-    return -float(np.mean(np.asarray(x)[tip, 1] - X[tip, 1])), float(info["residual"])
+    for t in tips:
+        f[t, 1] = -P / t.size                            # load P on each beam's tip
+    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, pinned=np.concatenate(pinned), f_ext=f))(mesh.rest, f)
+    x = np.asarray(x)
+    return [-float(np.mean(x[t, 1] - X[t, 1])) for t in tips], info
 
 
 def test_cantilever_refinement_converges_to_beam_theory():
@@ -103,13 +147,18 @@ def test_cantilever_refinement_converges_to_beam_theory():
     I = h ** 3 / 12.0
     G = E / (2 * (1 + nu))
     beam = P * L ** 3 / (3 * Ep * I) + P * L / (5.0 / 6.0 * G * h)   # Timoshenko (shear-corrected)
-    tips = [_cantilever_tip(n, E, nu, P, L, h) for n in (1, 2, 4)]
-    ratios = [t / beam for t, _ in tips]
+    ns = (1, 2, 4)
+    tips, info = _cantilever_tips(ns, E, nu, P, L, h)
+    assert bool(info["converged"]) and int(info["newton"]) <= 3, info     # linear: converged in <= 3 iterations
+    assert float(info["residual"]) < 1e-6
+    ratios = [t / beam for t in tips]
     print("cantilever tip / beam theory:", ratios)
-    assert all(r < 1e-6 for _, r in tips)
     assert ratios[0] < ratios[1] < ratios[2] < 1.02        # linear triangles are stiff, converge from below
     assert abs(ratios[2] - 1) < abs(ratios[1] - 1) < abs(ratios[0] - 1)
     assert ratios[2] > 0.8
+    rate = -np.polyfit(np.log(ns), np.log(np.abs(1.0 - np.asarray(ratios))), 1)[0]
+    print("fitted convergence rate of the tip error in 1/h:", rate)
+    assert rate > 1.0                                      # pre-asymptotic (-> 2), at least first order here
 
 
 def test_plastic_bar_keeps_bend():
@@ -124,10 +173,10 @@ def test_plastic_bar_keeps_bend():
                       pinned=pinned)   # same structure as `loaded` (gravity off): one compile
         pl = fem.Plasticity.create(yield_strain=0.01 if plastic else 1e3, hardening=0.5)
         a, b = fem.PlasticScene.create(loaded, pl), fem.PlasticScene.create(free, pl)
-        s = run(a, a.initial_state(), 0.02, 60)
+        s = advance(a, a.initial_state(), 0.02, 60, every=60)[-1]        # 60 steps loaded,
         y0 = float(mesh.rest[tip, 1].mean())
         bent = y0 - float(s.x[tip, 1].mean())
-        s = run(b, s, 0.02, 120)
+        s = advance(b, s, 0.02, 120, every=60)[-1]                       # 120 unloaded: one compile
         return bent, y0 - float(s.x[tip, 1].mean()), float(s.alpha.max())
 
     bent_e, after_e, _ = bend(False)
@@ -139,11 +188,10 @@ def test_plastic_bar_keeps_bend():
 
 
 def test_scene_integrators_drop_on_ground():
-    mesh = fem.rectangle(3, 2, size=(0.3, 0.2), origin=(0.0, 0.05), dtype=F64)
-    scene = _scene(mesh, "stable_neo_hookean", E=1e4, rho=100.0, alpha=1.0, gravity=(0, -9.8, 0), ground=True)
+    _, scene = _rect_scene(size=(0.3, 0.2), origin=(0.0, 0.05), E=1e4, rho=100.0, alpha=1.0, g=-9.8)
     # the core's integrators run FEM effects (FEMImplicitEuler is exercised by the other tests)
-    for integ, dt, n in ((jp.ImplicitEuler(), 0.01, 40), ("symplectic_euler", 1e-3, 400)):
-        s = run(scene, scene.initial_state(), dt, n, integ)
+    for integ, dt, n, every in ((jp.ImplicitEuler(), 0.01, 40, 40), ("symplectic_euler", 1e-3, 400, SYM_EVERY)):
+        s = advance(scene, scene.initial_state(), dt, n, integ, every=every)[-1]
         x = np.asarray(s.x)
         assert np.isfinite(x).all(), integ
         assert x[:, 1].min() > -1e-6 and x[:, 1].min() < 0.01, integ   # landed, not through
@@ -175,9 +223,11 @@ def test_gradients_wrt_material_match_fd():
     h = jnp.asarray([1.0, 1e-4, 0.01])
     pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
     for static in (False, True):
-        g = jax.jit(jax.grad(lambda q: loss(q, static)))(p)
+        # one compile per case: the FD values come from the same value_and_grad program
+        vg = jax.jit(jax.value_and_grad(lambda q: loss(q, static)))
+        _, g = vg(p)
         assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
-        vals = jax.jit(jax.vmap(lambda q: loss(q, static)))(pts)
+        vals = jnp.stack([vg(q)[0] for q in pts])
         fd = (vals[:3] - vals[3:]) / (2 * h)
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-14)
 

@@ -1,4 +1,6 @@
 """FEM materials, kinematics, stresses, forces and stiffness (float64, tiny meshes)."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,8 +12,6 @@ from jaxpba.fem import eigensystem, materials, strain, stress
 F64 = jnp.float64
 MODELS = ["linear", "stvk", "corotated", "neo_hookean", "stable_neo_hookean"]
 INVARIANT = ["stvk", "corotated", "neo_hookean", "stable_neo_hookean"]
-hessians = jax.jit(fem.element_hessians, static_argnames="project")
-proj_hess = jax.jit(eigensystem.projected_hessian, static_argnums=0, static_argnames="project")
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,8 @@ def _mat(model):
 
 
 def _fd_check(mesh, mat, x):
-    """Central differences of the energy (-> forces) and of the forces (-> stiffness), batched."""
+    """Central differences of the energy (-> forces) and of the forces (-> stiffness), batched,
+    with the exact forces, finite-volume forces and stiffness at x (one compile per case)."""
     h = 1e-6
     n = x.size
     pert = (h * jnp.eye(n)).reshape(n, *x.shape)
@@ -50,7 +51,7 @@ def _fd_check(mesh, mat, x):
     fd = -(E(x + pert) - E(x - pert)) / (2 * h)
     fv = jax.vmap(lambda y: fem.forces(mesh, mat, y))
     Kfd = -((fv(x + pert) - fv(x - pert)) / (2 * h)).reshape(n, n).T
-    return fd, Kfd, fem.forces(mesh, mat, x), fem.finite_volume_forces(mesh, mat, x)
+    return fd, Kfd, fem.forces(mesh, mat, x), fem.finite_volume_forces(mesh, mat, x), fem.element_hessians(mesh, mat, x)
 
 
 fd_check = jax.jit(_fd_check)
@@ -61,30 +62,38 @@ def test_forces_and_hessian_match_finite_differences(request, which, model):
     mesh = request.getfixturevalue(which)
     mat = _mat(model)
     x = _perturbed(mesh)
-    fd, Kfd, f, ffv = fd_check(mesh, mat, x)
+    fd, Kfd, f, ffv, K = fd_check(mesh, mat, x)
     np.testing.assert_allclose(np.ravel(f), fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
     # stiffness (exact, per element, assembled sparse) vs central differences of the force
-    K = hessians(mesh, mat, x).to_scipy().toarray()
+    K = K.to_scipy().toarray()
     np.testing.assert_allclose(K, Kfd, rtol=1e-5, atol=1e-5 * np.abs(Kfd).max())
     # finite-volume (traction) form gives the same nodal forces
     np.testing.assert_allclose(ffv, f, rtol=1e-10, atol=1e-10 * np.abs(fd).max())
 
 
+@jax.jit
+def _rest_and_rotated(tet, tri, mat, R3, R2):
+    """(energy at rest, max |P| at rest, energy rotated, max |f| rotated) for each mesh: one
+    compile per model instead of op-by-op dispatch."""
+    out = []
+    for mesh, R in ((tet, R3), (tri, R2)):
+        X = mesh.rest
+        xr = X @ R.T + 0.3
+        out.append((fem.elastic_energy(mesh, mat, X), jnp.abs(fem.piola(mesh, mat, X)).max(),
+                    fem.elastic_energy(mesh, mat, xr), jnp.abs(fem.forces(mesh, mat, xr)).max()))
+    return out
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_rest_state_stress_free_and_rotations(tet, tri, model):
-    for mesh in (tet, tri):
-        mat = _mat(model)
-        X = mesh.rest
-        assert abs(float(fem.elastic_energy(mesh, mat, X))) < 1e-12
-        assert float(jnp.abs(fem.piola(mesh, mat, X)).max()) < 1e-9
-        R = jnp.asarray(_rotation(mesh.dim))
-        xr = X @ R.T + 0.3
-        e = float(fem.elastic_energy(mesh, mat, xr))
-        f = float(jnp.abs(fem.forces(mesh, mat, xr)).max())
+    res = _rest_and_rotated(tet, tri, _mat(model), jnp.asarray(_rotation(3)), jnp.asarray(_rotation(2)))
+    for e0, p0, e, f in res:
+        assert abs(float(e0)) < 1e-12
+        assert float(p0) < 1e-9
         if model == "linear":   # the Cauchy strain penalises rotations, as the course says
-            assert e > 1.0 and f > 1.0
+            assert float(e) > 1.0 and float(f) > 1.0
         else:
-            assert abs(e) < 1e-9 and f < 1e-8
+            assert abs(float(e)) < 1e-9 and float(f) < 1e-8
 
 
 def test_strains_rotation_and_inversion():
@@ -100,17 +109,26 @@ def test_strains_rotation_and_inversion():
     np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(S)), [-0.5, 0.9, 1.2], atol=1e-12)
 
 
+def _psi_corot(A):
+    return materials.corotated(A, 1.0, 2.0)
+
+
+@jax.jit
+def _polar_derivatives(F):
+    """grad, Hessian and central differences of the grad of corotated psi at F (one compile
+    shared by every F)."""
+    h = 1e-6
+    gfun = jax.grad(_psi_corot)
+    pert = h * jnp.eye(9, dtype=F.dtype).reshape(9, 3, 3)
+    Hfd = jax.vmap(lambda P: jnp.ravel(gfun(F + P) - gfun(F - P)) / (2 * h))(pert).T
+    return gfun(F), jax.hessian(_psi_corot)(F).reshape(9, 9), Hfd
+
+
 @pytest.mark.parametrize("F", [np.eye(3), 2.0 * np.eye(3), np.diag([1.5, 1.5, 0.7]), np.diag([1.0, 1.0, -0.5])])
 def test_polar_derivatives_finite_and_exact_at_repeated_singular_values(F):
-    psi = lambda A: materials.corotated(A, 1.0, 2.0)
     F = jnp.asarray(F)
-    g = jax.jit(jax.grad(psi))(F)
-    H = jax.jit(jax.hessian(psi))(F).reshape(9, 9)
+    g, H, Hfd = _polar_derivatives(F)
     assert np.isfinite(g).all() and np.isfinite(H).all()
-    gfun = jax.jit(jax.grad(psi))
-    h = 1e-6
-    Hfd = np.stack([np.ravel(gfun(F + h * np.eye(9)[k].reshape(3, 3)) - gfun(F - h * np.eye(9)[k].reshape(3, 3)))
-                    / (2 * h) for k in range(9)], 1)
     np.testing.assert_allclose(H, Hfd, atol=1e-6)
     # plain jnp.linalg.svd gives NaN here (the reason for the custom rule)
     if np.allclose(F, np.eye(3)):
@@ -119,20 +137,30 @@ def test_polar_derivatives_finite_and_exact_at_repeated_singular_values(F):
         assert not np.isfinite(bad).all()
 
 
-def test_stress_conversions_and_stvk():
-    F = jnp.asarray(np.eye(3) + 0.2 * np.random.default_rng(5).normal(size=(3, 3)))
-    mu, lam = 2.0, 3.0
+@jax.jit
+def _stresses(F, mu, lam):
+    """Per model: P, S, sigma and P back from S and from sigma; and the StVK pair (S, linear
+    stress of the Green strain). One compile for every model."""
+    out = {}
     for model in MODELS:
         P = stress.first_piola(materials.MODELS[model], F, mu, lam)
         S = stress.second_piola(P, F)
         sig = stress.cauchy_stress(P, F)
-        np.testing.assert_allclose(stress.piola_from_second(S, F), P, atol=1e-12)
-        np.testing.assert_allclose(stress.piola_from_cauchy(sig, F), P, atol=1e-12)
+        out[model] = (P, sig, stress.piola_from_second(S, F), stress.piola_from_cauchy(sig, F))
+    P = stress.first_piola(materials.stvk, F, mu, lam)
+    return out, (stress.second_piola(P, F), materials.linear_stress(strain.green(F), mu, lam))
+
+
+def test_stress_conversions_and_stvk():
+    F = jnp.asarray(np.eye(3) + 0.2 * np.random.default_rng(5).normal(size=(3, 3)))
+    out, (S_stvk, S_lin) = _stresses(F, 2.0, 3.0)
+    for model, (P, sig, P_from_S, P_from_sig) in out.items():
+        np.testing.assert_allclose(P_from_S, P, atol=1e-12)
+        np.testing.assert_allclose(P_from_sig, P, atol=1e-12)
         if model != "linear":
             np.testing.assert_allclose(sig, sig.T, atol=1e-10)   # isotropic: symmetric Cauchy stress
     # StVK: S = lam tr(E) I + 2 mu E on the Green strain
-    P = stress.first_piola(materials.stvk, F, mu, lam)
-    np.testing.assert_allclose(stress.second_piola(P, F), materials.linear_stress(strain.green(F), mu, lam), atol=1e-12)
+    np.testing.assert_allclose(S_stvk, S_lin, atol=1e-12)
 
 
 def test_lame_roundtrip_and_snh_small_strain_limit():
@@ -154,6 +182,17 @@ def test_lame_roundtrip_and_snh_small_strain_limit():
                 assert abs(val / lin - 1.0) < 50 * eps, (d, model, eps, val / lin)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _projections(model, F, mu, lam):
+    """Autodiff Hessians, the analytic eigensystem's (unprojected, projected), the eigh
+    projection of the autodiff ones and the smallest projected eigenvalue: one compile per model."""
+    psi = materials.MODELS[model]
+    Hx = jax.vmap(jax.hessian(lambda f, m, l: psi(f.reshape(3, 3), m, l)))(F.reshape(-1, 9), mu, lam)
+    Ha = eigensystem.projected_hessian(psi, F, mu, lam, project=False)
+    Hp = eigensystem.projected_hessian(psi, F, mu, lam, project=True)
+    return Hx, Ha, Hp, fem.project_psd(Hx), jnp.linalg.eigvalsh(Hp).min()
+
+
 @pytest.mark.parametrize("model", ["corotated", "neo_hookean", "stable_neo_hookean"])
 def test_analytic_projection(model):
     rng = np.random.default_rng(4)
@@ -161,37 +200,47 @@ def test_analytic_projection(model):
     F[0], F[1], F[2] = np.eye(3), np.diag([1.3, 1.3, 0.8]), np.diag([1.0, 0.9, -0.4])
     F = jnp.asarray(F)
     mu, lam = jnp.full(40, 1.0), jnp.full(40, 4.0)
-    psi = materials.MODELS[model]
-    Hx = jax.jit(jax.vmap(jax.hessian(lambda f, m, l: psi(f.reshape(3, 3), m, l))))(F.reshape(40, 9), mu, lam)
-    Ha = proj_hess(psi, F, mu, lam, project=False)
+    Hx, Ha, Hp, Hx_psd, wmin = _projections(model, F, mu, lam)
     np.testing.assert_allclose(Ha, Hx, rtol=1e-7, atol=1e-7 * float(jnp.abs(Hx).max()))
-    Hp = proj_hess(psi, F, mu, lam, project=True)
-    np.testing.assert_allclose(Hp, fem.project_psd(Hx), atol=1e-7 * float(jnp.abs(Hx).max()))
-    assert float(jnp.linalg.eigvalsh(Hp).min()) > -1e-12 * float(jnp.abs(Hx).max())
+    np.testing.assert_allclose(Hp, Hx_psd, atol=1e-7 * float(jnp.abs(Hx).max()))
+    assert float(wmin) > -1e-12 * float(jnp.abs(Hx).max())
+
+
+@jax.jit
+def _stiffness_products(mesh, mat, x, dx):
+    """K, K dx, the autodiff Hessian-vector product, diag K, BCOO K dx and projected K
+    (one compile instead of op-by-op dispatch)."""
+    K = fem.element_hessians(mesh, mat, x)
+    return (K, K.matvec(dx), fem.hessian_vector_product(mesh, mat, x, dx), K.diagonal(),
+            K.to_bcoo() @ jnp.ravel(dx), fem.element_hessians(mesh, mat, x, project=True))
 
 
 def test_stiffness_matvec_diagonal_sparse(tet):
     mat = _mat("stable_neo_hookean")
     x = _perturbed(tet, 0.15)
     dx = jnp.asarray(np.random.default_rng(1).normal(size=x.shape))
-    K = hessians(tet, mat, x)
-    np.testing.assert_allclose(K.matvec(dx), fem.hessian_vector_product(tet, mat, x, dx), rtol=1e-9, atol=1e-9)
+    K, Kdx, hvp, diag, Kdx_bcoo, Kp = _stiffness_products(tet, mat, x, dx)
+    np.testing.assert_allclose(Kdx, hvp, rtol=1e-9, atol=1e-9)
     A = K.to_scipy()
-    np.testing.assert_allclose(A @ np.ravel(dx), np.ravel(K.matvec(dx)), rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(A.diagonal(), np.ravel(K.diagonal()), rtol=1e-12)
-    np.testing.assert_allclose((K.to_bcoo() @ jnp.ravel(dx)), np.ravel(K.matvec(dx)), rtol=1e-9, atol=1e-9)
-    Kp = hessians(tet, mat, x, project=True)
+    np.testing.assert_allclose(A @ np.ravel(dx), np.ravel(Kdx), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(A.diagonal(), np.ravel(diag), rtol=1e-12)
+    np.testing.assert_allclose(Kdx_bcoo, np.ravel(Kdx), rtol=1e-9, atol=1e-9)
     assert np.linalg.eigvalsh(Kp.to_scipy().toarray()).min() > -1e-8
+
+
+@jax.jit
+def _masses(mesh, v):
+    return fem.lumped_mass(mesh, 10.0), fem.consistent_mass_matvec(mesh, 10.0, v)
 
 
 def test_masses(tet, tri):
     for mesh in (tet, tri):
-        m = fem.lumped_mass(mesh, 10.0)
+        v = jnp.asarray(np.random.default_rng(0).normal(size=(mesh.num_vertices, 3)))
+        m, Mv = _masses(mesh, v)
         np.testing.assert_allclose(float(m.sum()), 10.0 * float(mesh.volume.sum()), rtol=1e-12)
         M = fem.consistent_mass_scipy(mesh, 10.0)
         np.testing.assert_allclose(np.asarray(M.sum(axis=1)).ravel(), m, rtol=1e-12)
-        v = jnp.asarray(np.random.default_rng(0).normal(size=(mesh.num_vertices, 3)))
-        np.testing.assert_allclose(fem.consistent_mass_matvec(mesh, 10.0, v), M @ np.asarray(v), rtol=1e-12)
+        np.testing.assert_allclose(Mv, M @ np.asarray(v), rtol=1e-12)
 
 
 def test_jit_vmap_per_element_parameters(tet):
@@ -211,5 +260,5 @@ def test_jit_vmap_per_element_parameters(tet):
     Ee = jnp.linspace(1.0, 2.0, tet.num_elements) * 1e3
     m1 = fem.Material.create("stable_neo_hookean", youngs=Ee, poisson=0.3, density=10.0)
     m0 = fem.Material.create("stable_neo_hookean", youngs=1e3, poisson=0.3, density=10.0)
-    np.testing.assert_allclose(fem.element_energies(tet, m1, x), fem.element_energies(tet, m0, x) * Ee / 1e3,
-                               rtol=1e-12)
+    ee = jax.jit(fem.element_energies)
+    np.testing.assert_allclose(ee(tet, m1, x), ee(tet, m0, x) * Ee / 1e3, rtol=1e-12)

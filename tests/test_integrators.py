@@ -6,6 +6,8 @@ import pytest
 
 import jaxpba as jp
 
+diagnostics = jax.jit(jp.diagnostics)   # one compile per scene, not op-by-op vmap dispatch
+
 
 def oscillator(k=1.0, m=1.0, c=0.0, x0=1.0):
     """One particle on a zero-length anchor spring: x'' = -(k/m) x - (c/m) x'."""
@@ -13,8 +15,15 @@ def oscillator(k=1.0, m=1.0, c=0.0, x0=1.0):
     return jp.Scene.create(np.array([[x0, 0.0, 0.0]]), mass=m, effects=[anchor], dtype=jnp.float64)
 
 
-def _final_x(scene, dt, steps, integ):
-    return float(jp.simulate(scene, scene.initial_state(), dt, steps, integrator=integ, save_every=steps).final.x[0, 0])
+def _final_x(scene, dt, steps, integ, chunk):
+    """x after ``steps`` steps, run as ``steps / chunk`` calls of ``chunk`` steps: every dt of
+    a convergence study shares one compile (``steps`` is static in simulate, dt is traced)."""
+    n, rest = divmod(steps, chunk)
+    assert rest == 0, (steps, chunk)
+    s = scene.initial_state()
+    for _ in range(n):
+        s = jp.simulate(scene, s, dt, chunk, integrator=integ, save_every=chunk).final
+    return float(s.x[0, 0])
 
 
 ORDER_CASES = [
@@ -32,7 +41,8 @@ def test_convergence_order_harmonic_oscillator(name, order, dts):
     T = 2.0
     w = 2.0
     exact = np.cos(w * T)
-    errs = [abs(_final_x(scene, dt, int(round(T / dt)), name) - exact) for dt in dts]
+    chunk = int(round(T / max(dts)))
+    errs = [abs(_final_x(scene, dt, int(round(T / dt)), name, chunk) - exact) for dt in dts]
     fitted = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(fitted - order) < 0.2, (name, fitted, errs)
 
@@ -43,7 +53,7 @@ def test_symplectic_energy_bounded_explicit_grows():
 
     def energy_drift(name):
         tr = jp.simulate(scene, scene.initial_state(), dt, steps, integrator=name, save_every=1000)
-        e = jp.diagnostics(scene, tr)["total"]
+        e = diagnostics(scene, tr)["total"]
         return np.asarray(jnp.abs(e - e[0]))
 
     sym = energy_drift("symplectic_euler")
@@ -61,7 +71,7 @@ def test_implicit_euler_stable_on_stiff_spring():
     sp = jp.Springs.create([[0, 1]], positions=np.array([[0.0, 0, 0], [1.0, 0, 0]]), ks=ks, dtype=jnp.float64)
     scene = jp.Scene.create(pos, mass=m, pinned=[0], effects=[sp], dtype=jnp.float64)
     tr = jp.simulate(scene, scene.initial_state(), dt, 200, integrator="implicit_euler")
-    e = np.asarray(jp.diagnostics(scene, tr)["total"])
+    e = np.asarray(diagnostics(scene, tr)["total"])
     assert np.all(np.isfinite(e))
     assert np.all(np.diff(e) <= 1e-9 * e[0])
     assert e[-1] < 0.1 * e[0]  # backward Euler damps the stiff mode
@@ -71,16 +81,23 @@ def test_implicit_euler_stable_on_stiff_spring():
     assert not np.all(np.isfinite(x_exp)) or np.abs(x_exp).max() > 1e6
 
 
+@jax.jit
+def _cloth_step_residual(scene, st):
+    """One implicit step and its backward-Euler residual (one compile, not op by op)."""
+    dt = 1e-2
+    s1 = scene.step(st, dt, jp.ImplicitEuler(rtol=1e-10, newton_iters=20))
+    r = scene.mass[:, None] * (s1.v - st.v) - dt * scene.force(s1.x, s1.v, s1.t)
+    r = r * scene.free[:, None]
+    f0 = jnp.linalg.norm(dt * scene.force(st.x, st.v, st.t) * scene.free[:, None])
+    return s1, jnp.linalg.norm(r), f0
+
+
 def test_implicit_euler_with_damping_and_cloth_converges():
     # the Newton solve reaches its residual tolerance on a damped cloth with large dt
     scene = jp.cloth(6, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0, dtype=jnp.float64)
     st = scene.initial_state()
-    integ = jp.ImplicitEuler(rtol=1e-10, newton_iters=20)
-    s1 = scene.step(st, 1e-2, integ)
-    r = scene.mass[:, None] * (s1.v - st.v) - 1e-2 * scene.force(s1.x, s1.v, s1.t)
-    r = r * scene.free[:, None]
-    f0 = jnp.linalg.norm(1e-2 * scene.force(st.x, st.v, st.t) * scene.free[:, None])
-    assert float(jnp.linalg.norm(r)) < 1e-8 * float(f0)
+    s1, r, f0 = _cloth_step_residual(scene, st)
+    assert float(r) < 1e-8 * float(f0)
     assert jnp.allclose(s1.x[:6], st.x[:6])  # pinned edge stays
 
 
@@ -93,7 +110,7 @@ def test_springs_conserve_momentum():
     scene = jp.Scene.create(pos, mass=rng.uniform(0.5, 2.0, n), effects=[sp], dtype=jnp.float64)
     st = scene.initial_state(velocities=rng.normal(size=(n, 3)))
     tr = jp.simulate(scene, st, 1e-3, 10_000, save_every=1000)
-    d = jp.diagnostics(scene, tr)
+    d = diagnostics(scene, tr)
     P, L = np.asarray(d["linear_momentum"]), np.asarray(d["angular_momentum"])
     assert np.abs(P - P[0]).max() <= 1e-9 * np.linalg.norm(P[0])
     assert np.abs(L - L[0]).max() <= 1e-9 * np.linalg.norm(L[0])
@@ -106,7 +123,7 @@ def test_verlet_and_rk4_energy_on_spring_chain():
     st = scene.initial_state(velocities=np.tile([0.0, 0.3, 0.0], (6, 1)))
     for name, tol in [("verlet", 1e-4), ("rk4", 1e-6)]:
         tr = jp.simulate(scene, st, 1e-3, 2000, integrator=name, save_every=100)
-        e = np.asarray(jp.diagnostics(scene, tr)["total"])
+        e = np.asarray(diagnostics(scene, tr)["total"])
         assert np.abs(e - e[0]).max() < tol * max(e[0], 1e-12) + tol, name
 
 
