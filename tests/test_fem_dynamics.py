@@ -12,9 +12,14 @@ import jaxpba.fem as fem
 
 F64 = jnp.float64
 IMPLICIT = fem.FEMImplicitEuler(newton_iters=20, rtol=1e-9, cg_tol=1e-9, cg_maxiter=500)
+# the core class with the same settings (the same algorithm) for the shared 2D scene below
+CORE_IMPLICIT = jp.ImplicitEuler(newton_iters=20, rtol=1e-9, cg_tol=1e-9, cg_maxiter=500)
+# These tiny problems run in milliseconds; XLA's backend optimisation is what costs
+# (about half of each ~15 s compile of an implicit step), so compile without it.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "integ"))
+@functools.partial(jax.jit, static_argnames=("steps", "integ"), compiler_options=FAST_COMPILE)
 def run(scene, state, dt, steps, integ=IMPLICIT):
     """Final state after ``steps`` steps (jitted with the scene as an argument: shared compiles)."""
     return jp.simulate(scene, state, dt, steps, integrator=integ, save_every=steps).final
@@ -47,7 +52,8 @@ def _scene(mesh, model, *, E=1e3, nu=0.3, rho=10.0, alpha=0.0, beta=0.0, gravity
 
 
 # One 2D scene structure (3x3 triangles, stable neo-Hookean, mass-proportional damping,
-# gravity, ground) shared by the squashed-mesh, energy and ground-drop tests: the squashed
+# gravity, ground) and integrators (CORE_IMPLICIT, 5 steps a call; symplectic Euler, 100)
+# shared by the squashed-mesh, energy and ground-drop tests: the squashed
 # and energy tests sit far above the ground with zero gravity (and the energy test with zero
 # damping), so the shared pieces change nothing there. Each test sets its own values.
 RECT = dict(nx=3, ny=3)
@@ -82,14 +88,14 @@ def test_squashed_mesh_recovers():
     mesh, scene = _rect_scene(alpha=2.0)
     x0 = mesh.embed().at[:, 1].set(HIGH)                 # squashed flat: J = 0 everywhere
     x0 = x0.at[5, 1].set(HIGH - 0.05)                    # and one vertex through: inverted elements
-    x = advance(scene, scene.initial_state(positions=x0), 0.02, 200)[-1].x
+    x = advance(scene, scene.initial_state(positions=x0), 0.02, 200, CORE_IMPLICIT)[-1].x
     assert np.isfinite(np.asarray(x)).all()
     J = _signed_volumes(mesh, x)
     assert float(J.min()) > 0.9 and float(J.max()) < 1.1
     np.testing.assert_allclose(x[:, 2], 0.0)             # 2D mesh stays in its plane
 
 
-@jax.jit
+@functools.partial(jax.jit, compiler_options=FAST_COMPILE)
 def _energy_jit(scene, s):
     return 0.5 * jnp.sum(scene.mass[:, None] * s.v ** 2) + scene.effects[0].energy(s.x)
 
@@ -108,7 +114,7 @@ def test_implicit_dissipates_symplectic_bounded():
     v0 = jnp.stack([0.3 * (X[:, 0] - 0.5), -0.2 * X[:, 1], 0 * X[:, 0]], 1)   # a breathing mode
     s0 = scene.initial_state(velocities=v0)
     e0 = _energy(scene, s0)
-    e_imp = [e0] + [_energy(scene, s) for s in advance(scene, s0, 0.01, 60)]   # every 5 steps
+    e_imp = [e0] + [_energy(scene, s) for s in advance(scene, s0, 0.01, 60, CORE_IMPLICIT)]   # every 5 steps
     assert all(b <= a * (1 + 1e-9) for a, b in zip(e_imp, e_imp[1:]))
     assert e_imp[-1] < 0.9 * e0
     sym = advance(scene, s0, 2e-4, 3000, "symplectic_euler", every=SYM_EVERY)
@@ -136,7 +142,8 @@ def _cantilever_tips(ns, E=1e4, nu=0.3, P=1e-3, L=1.0, h=0.1):
     f = np.zeros_like(X)
     for t in tips:
         f[t, 1] = -P / t.size                            # load P on each beam's tip
-    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, pinned=np.concatenate(pinned), f_ext=f))(mesh.rest, f)
+    x, info = jax.jit(lambda x0, f: fem.equilibrium(el, x0, pinned=np.concatenate(pinned), f_ext=f),
+                      compiler_options=FAST_COMPILE)(mesh.rest, f)
     x = np.asarray(x)
     return [-float(np.mean(x[t, 1] - X[t, 1])) for t in tips], info
 
@@ -190,7 +197,7 @@ def test_plastic_bar_keeps_bend():
 def test_scene_integrators_drop_on_ground():
     _, scene = _rect_scene(size=(0.3, 0.2), origin=(0.0, 0.05), E=1e4, rho=100.0, alpha=1.0, g=-9.8)
     # the core's integrators run FEM effects (FEMImplicitEuler is exercised by the other tests)
-    for integ, dt, n, every in ((jp.ImplicitEuler(), 0.01, 40, 40), ("symplectic_euler", 1e-3, 400, SYM_EVERY)):
+    for integ, dt, n, every in ((CORE_IMPLICIT, 0.01, 40, 5), ("symplectic_euler", 1e-3, 400, SYM_EVERY)):
         s = advance(scene, scene.initial_state(), dt, n, integ, every=every)[-1]
         x = np.asarray(s.x)
         assert np.isfinite(x).all(), integ
@@ -224,7 +231,7 @@ def test_gradients_wrt_material_match_fd():
     pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
     for static in (False, True):
         # one compile per case: the FD values come from the same value_and_grad program
-        vg = jax.jit(jax.value_and_grad(lambda q: loss(q, static)))
+        vg = jax.jit(jax.value_and_grad(lambda q: loss(q, static)), compiler_options=FAST_COMPILE)
         _, g = vg(p)
         assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
         vals = jnp.stack([vg(q)[0] for q in pts])

@@ -12,6 +12,9 @@ from jaxpba.fem import eigensystem, materials, strain, stress
 F64 = jnp.float64
 MODELS = ["linear", "stvk", "corotated", "neo_hookean", "stable_neo_hookean"]
 INVARIANT = ["stvk", "corotated", "neo_hookean", "stable_neo_hookean"]
+# tiny problems: compile without XLA's backend optimisation (about half of each compile)
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+jit = functools.partial(jax.jit, compiler_options=FAST_COMPILE)
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +57,7 @@ def _fd_check(mesh, mat, x):
     return fd, Kfd, fem.forces(mesh, mat, x), fem.finite_volume_forces(mesh, mat, x), fem.element_hessians(mesh, mat, x)
 
 
-fd_check = jax.jit(_fd_check)
+fd_check = jit(_fd_check)
 
 
 @pytest.mark.parametrize("which,model", [("tet", m) for m in MODELS] + [("tri", "corotated"), ("tri", "stable_neo_hookean")])
@@ -71,7 +74,7 @@ def test_forces_and_hessian_match_finite_differences(request, which, model):
     np.testing.assert_allclose(ffv, f, rtol=1e-10, atol=1e-10 * np.abs(fd).max())
 
 
-@jax.jit
+@jit
 def _rest_and_rotated(tet, tri, mat, R3, R2):
     """(energy at rest, max |P| at rest, energy rotated, max |f| rotated) for each mesh: one
     compile per model instead of op-by-op dispatch."""
@@ -113,7 +116,7 @@ def _psi_corot(A):
     return materials.corotated(A, 1.0, 2.0)
 
 
-@jax.jit
+@jit
 def _polar_derivatives(F):
     """grad, Hessian and central differences of the grad of corotated psi at F (one compile
     shared by every F)."""
@@ -137,7 +140,7 @@ def test_polar_derivatives_finite_and_exact_at_repeated_singular_values(F):
         assert not np.isfinite(bad).all()
 
 
-@jax.jit
+@jit
 def _stresses(F, mu, lam):
     """Per model: P, S, sigma and P back from S and from sigma; and the StVK pair (S, linear
     stress of the Green strain). One compile for every model."""
@@ -182,7 +185,7 @@ def test_lame_roundtrip_and_snh_small_strain_limit():
                 assert abs(val / lin - 1.0) < 50 * eps, (d, model, eps, val / lin)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(jit, static_argnums=0)
 def _projections(model, F, mu, lam):
     """Autodiff Hessians, the analytic eigensystem's (unprojected, projected), the eigh
     projection of the autodiff ones and the smallest projected eigenvalue: one compile per model."""
@@ -206,7 +209,7 @@ def test_analytic_projection(model):
     assert float(wmin) > -1e-12 * float(jnp.abs(Hx).max())
 
 
-@jax.jit
+@jit
 def _stiffness_products(mesh, mat, x, dx):
     """K, K dx, the autodiff Hessian-vector product, diag K, BCOO K dx and projected K
     (one compile instead of op-by-op dispatch)."""
@@ -228,7 +231,7 @@ def test_stiffness_matvec_diagonal_sparse(tet):
     assert np.linalg.eigvalsh(Kp.to_scipy().toarray()).min() > -1e-8
 
 
-@jax.jit
+@jit
 def _masses(mesh, v):
     return fem.lumped_mass(mesh, 10.0), fem.consistent_mass_matvec(mesh, 10.0, v)
 
@@ -251,14 +254,14 @@ def test_jit_vmap_per_element_parameters(tet):
         mat = fem.Material.create("stable_neo_hookean", youngs=E_, poisson=0.3, density=10.0)
         return fem.elastic_energy(tet, mat, y)
 
-    batched = jax.jit(jax.vmap(energy, in_axes=(0, None)))(E, x)
+    batched = jit(jax.vmap(energy, in_axes=(0, None)))(E, x)
     np.testing.assert_allclose(batched / batched[0], E / E[0], rtol=1e-12)   # psi is linear in E at fixed nu
     xs = jnp.stack([x, tet.rest, 2 * x])
-    per_pos = jax.jit(jax.vmap(energy, in_axes=(None, 0)))(1e3, xs)
+    per_pos = jit(jax.vmap(energy, in_axes=(None, 0)))(1e3, xs)
     assert abs(float(per_pos[1])) < 1e-12 and float(per_pos[2]) > float(per_pos[0]) > 0
     # per-element Young's modulus: element energies scale element by element
     Ee = jnp.linspace(1.0, 2.0, tet.num_elements) * 1e3
     m1 = fem.Material.create("stable_neo_hookean", youngs=Ee, poisson=0.3, density=10.0)
     m0 = fem.Material.create("stable_neo_hookean", youngs=1e3, poisson=0.3, density=10.0)
-    ee = jax.jit(fem.element_energies)
+    ee = jit(fem.element_energies)
     np.testing.assert_allclose(ee(tet, m1, x), ee(tet, m0, x) * Ee / 1e3, rtol=1e-12)

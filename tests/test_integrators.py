@@ -1,4 +1,6 @@
 """Integrators: convergence orders, energy behaviour, stiffness, conservation laws."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -6,7 +8,14 @@ import pytest
 
 import jaxpba as jp
 
-diagnostics = jax.jit(jp.diagnostics)   # one compile per scene, not op-by-op vmap dispatch
+# tiny problems: compile without XLA's backend optimisation (about half of each compile)
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+diagnostics = jax.jit(jp.diagnostics, compiler_options=FAST_COMPILE)   # one compile, not op-by-op vmap
+# jp.simulate compiled the same way (the API itself is tested with jp.simulate below)
+simulate = jax.jit(jp.simulate, static_argnames=("steps", "integrator", "save_every"), compiler_options=FAST_COMPILE)
+_final = jax.jit(lambda scene, s, dt, steps, integ: jp.simulate(scene, s, dt, steps, integrator=integ,
+                                                                save_every=steps).final,
+                 static_argnames=("steps", "integ"), compiler_options=FAST_COMPILE)
 
 
 def oscillator(k=1.0, m=1.0, c=0.0, x0=1.0):
@@ -22,7 +31,7 @@ def _final_x(scene, dt, steps, integ, chunk):
     assert rest == 0, (steps, chunk)
     s = scene.initial_state()
     for _ in range(n):
-        s = jp.simulate(scene, s, dt, chunk, integrator=integ, save_every=chunk).final
+        s = _final(scene, s, dt, chunk, integ)
     return float(s.x[0, 0])
 
 
@@ -70,18 +79,18 @@ def test_implicit_euler_stable_on_stiff_spring():
     pos = np.array([[0.0, 0.0, 0.0], [1.1, 0.0, 0.0]])
     sp = jp.Springs.create([[0, 1]], positions=np.array([[0.0, 0, 0], [1.0, 0, 0]]), ks=ks, dtype=jnp.float64)
     scene = jp.Scene.create(pos, mass=m, pinned=[0], effects=[sp], dtype=jnp.float64)
-    tr = jp.simulate(scene, scene.initial_state(), dt, 200, integrator="implicit_euler")
+    tr = simulate(scene, scene.initial_state(), dt, 200, integrator="implicit_euler")
     e = np.asarray(diagnostics(scene, tr)["total"])
     assert np.all(np.isfinite(e))
     assert np.all(np.diff(e) <= 1e-9 * e[0])
     assert e[-1] < 0.1 * e[0]  # backward Euler damps the stiff mode
     with np.errstate(all="ignore"):
-        tr_exp = jp.simulate(scene, scene.initial_state(), dt, 200, integrator="explicit_euler")
+        tr_exp = simulate(scene, scene.initial_state(), dt, 200, integrator="explicit_euler")
         x_exp = np.asarray(tr_exp.final.x)
     assert not np.all(np.isfinite(x_exp)) or np.abs(x_exp).max() > 1e6
 
 
-@jax.jit
+@functools.partial(jax.jit, compiler_options=FAST_COMPILE)
 def _cloth_step_residual(scene, st):
     """One implicit step and its backward-Euler residual (one compile, not op by op)."""
     dt = 1e-2
@@ -109,7 +118,7 @@ def test_springs_conserve_momentum():
     sp = jp.Springs.create(pairs, positions=pos * 0.9, ks=rng.uniform(1, 3, len(pairs)), kd=0.1, dtype=jnp.float64)
     scene = jp.Scene.create(pos, mass=rng.uniform(0.5, 2.0, n), effects=[sp], dtype=jnp.float64)
     st = scene.initial_state(velocities=rng.normal(size=(n, 3)))
-    tr = jp.simulate(scene, st, 1e-3, 10_000, save_every=1000)
+    tr = simulate(scene, st, 1e-3, 10_000, save_every=1000)
     d = diagnostics(scene, tr)
     P, L = np.asarray(d["linear_momentum"]), np.asarray(d["angular_momentum"])
     assert np.abs(P - P[0]).max() <= 1e-9 * np.linalg.norm(P[0])
@@ -122,7 +131,7 @@ def test_verlet_and_rk4_energy_on_spring_chain():
     scene = jp.chain(6, ks=50.0, particle_mass=1.0, gravity=None)
     st = scene.initial_state(velocities=np.tile([0.0, 0.3, 0.0], (6, 1)))
     for name, tol in [("verlet", 1e-4), ("rk4", 1e-6)]:
-        tr = jp.simulate(scene, st, 1e-3, 2000, integrator=name, save_every=100)
+        tr = simulate(scene, st, 1e-3, 2000, integrator=name, save_every=100)
         e = np.asarray(diagnostics(scene, tr)["total"])
         assert np.abs(e - e[0]).max() < tol * max(e[0], 1e-12) + tol, name
 
