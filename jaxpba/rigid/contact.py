@@ -145,17 +145,17 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
         d = lnew - lp_k
         return dv + minv * d * nk, dw + Iinv @ jnp.cross(rk, nk) * d, lnew
 
-    def sweep(_, carry):
+    def one_point(k, carry):
         v, w, ln, lt, dv, dw, lp = carry
-        ln, lt, lp = list(ln), list(lt), list(lp)
-        for k in range(N):          # static unroll over the body's contact points
-            v, w, ln[k], lt[k] = point(v, w, ln[k], lt[k], k)
-            dv, dw, lp[k] = push(dv, dw, lp[k], k)
-        return v, w, tuple(ln), tuple(lt), dv, dw, tuple(lp)
+        v, w, ln_k, lt_k = point(v, w, ln[k], lt[k], k)
+        dv, dw, lp_k = push(dv, dw, lp[k], k)
+        return v, w, ln.at[k].set(ln_k), lt.at[k].set(lt_k), dv, dw, lp.at[k].set(lp_k)
 
-    zero = jnp.zeros((), gap.dtype)
+    def sweep(_, carry):            # Gauss-Seidel over the points, in order (a loop, not
+        return jax.lax.fori_loop(0, N, one_point, carry)   # unrolled: compile time flat in N)
+
     z3 = jnp.zeros(3, gap.dtype)
-    carry = (v, w, (zero,) * N, (jnp.zeros(2, gap.dtype),) * N, z3, z3, (zero,) * N)
+    carry = (v, w, jnp.zeros((N,), gap.dtype), jnp.zeros((N, 2), gap.dtype), z3, z3, jnp.zeros((N,), gap.dtype))
     v, w, _, _, dv, dw, _ = jax.lax.fori_loop(0, iters, sweep, carry)
     return v, w, dv, dw
 
