@@ -240,7 +240,7 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
     preflight = getattr(scene, "preflight", None)
     if preflight is not None:
         preflight(state, dt, integrator=integrator, check=check)
-    traj = _simulate_jit(scene, state, dt, steps=steps, integrator=integrator, save_every=save_every,
+    traj = _simulate_jit(scene, state, dt, steps=steps, integrator=_cache_key(integrator), save_every=save_every,
                          save=save, checkpoint=checkpoint, check=check, unroll=unroll)
     if check and _is_concrete(traj.first_nonfinite) and int(np.asarray(traj.first_nonfinite)) >= 0:
         raise NonFiniteError.for_scene(int(np.asarray(traj.first_nonfinite)), scene, dt, integrator)
@@ -329,6 +329,20 @@ def _stats_integrator(integrator):
     if not getattr(integ, "reports_stats", False):
         return None
     return _RecordingIntegrator(integ)
+
+
+def _cache_key(integrator):
+    """The static integrator argument: an instance equal to its method's default (``RK4()``)
+    is passed as its name, so ``"rk4"`` and ``RK4()`` share one compiled program (every
+    scene resolves a name to that same default instance)."""
+    if isinstance(integrator, _IntegratorBase):
+        from . import integrators as _integrators
+        try:
+            if _integrators.get(integrator.name) == integrator:
+                return integrator.name
+        except (ValueError, TypeError):
+            pass
+    return integrator
 
 
 def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll):

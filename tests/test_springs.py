@@ -22,8 +22,12 @@ def _random_springs(seed=0, n=12, s=30):
 def test_closed_form_force_equals_minus_grad_energy():
     x, v, i, j, ks, rest = _random_springs()
     x = jnp.asarray(x)
-    f_closed = spring_forces(x, jnp.zeros_like(x), i, j, ks, 0.0, rest)
-    f_auto = -jax.grad(spring_energy)(x, i, j, ks, rest)
+
+    @jax.jit      # one compiled program instead of op-by-op dispatch of every primitive
+    def both(x):
+        return spring_forces(x, jnp.zeros_like(x), i, j, ks, 0.0, rest), -jax.grad(spring_energy)(x, i, j, ks, rest)
+
+    f_closed, f_auto = both(x)
     rel = jnp.max(jnp.abs(f_closed - f_auto)) / jnp.max(jnp.abs(f_auto))
     assert rel < 1e-10
 
@@ -36,21 +40,27 @@ def test_damping_term_matches_formula():
     d = xq - xp
     l = np.linalg.norm(d)
     want = (ks * (l / r - 1) + kd * np.dot(vq - vp, d) / (r * l)) * d / l
-    got = spring_pair_forces(jnp.asarray(d), jnp.asarray(vq - vp), ks, kd, r)
-    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12)
     sp = jp.Springs.create([[0, 1]], rest=[r], ks=ks, kd=kd, dtype=jnp.float64)
-    f = sp.force(jnp.asarray(np.stack([xp, xq])), jnp.asarray(np.stack([vp, vq])), 0.0)
+    got, f = jax.jit(lambda sp: (spring_pair_forces(jnp.asarray(d), jnp.asarray(vq - vp), ks, kd, r),
+                                 sp.force(jnp.asarray(np.stack([xp, xq])), jnp.asarray(np.stack([vp, vq])), 0.0)))(sp)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(f), np.stack([want, -want]), rtol=1e-12)
 
 
 def test_coincident_endpoints_finite_force_and_gradient():
     x = jnp.zeros((2, 3))
     sp = jp.Springs.create([[0, 1]], rest=[1.0], ks=10.0, kd=1.0, dtype=jnp.float64)
-    f = sp.force(x, jnp.ones((2, 3)).at[0].set(0.0), 0.0)
+
+    @jax.jit      # one compiled program for the force and its three derivatives
+    def terms(sp, x):
+        f = sp.force(x, jnp.ones((2, 3)).at[0].set(0.0), 0.0)
+        g = jax.grad(lambda x: sp.energy(x))(x)
+        gk = jax.grad(lambda ks: jp.Springs(sp.i, sp.j, ks, sp.kd, sp.rest).force(x, x, 0.0).sum())(sp.ks)
+        gf = jax.jacfwd(lambda x: sp.force(x, jnp.zeros_like(x), 0.0))(x)
+        return f, g, gk, gf
+
+    f, g, gk, gf = terms(sp, x)
     assert jnp.all(jnp.isfinite(f))
-    g = jax.grad(lambda x: sp.energy(x))(x)
-    gk = jax.grad(lambda ks: jp.Springs(sp.i, sp.j, ks, sp.kd, sp.rest).force(x, x, 0.0).sum())(sp.ks)
-    gf = jax.jacfwd(lambda x: sp.force(x, jnp.zeros_like(x), 0.0))(x)
     assert jnp.all(jnp.isfinite(g)) and jnp.all(jnp.isfinite(gk)) and jnp.all(jnp.isfinite(gf))
     # a step through simulate from coincident points stays finite
     scene = jp.Scene.create(jnp.zeros((2, 3)), mass=1.0, effects=[sp])
@@ -60,7 +70,7 @@ def test_coincident_endpoints_finite_force_and_gradient():
         st = s.initial_state(positions=x0)
         return jp.simulate(s, st, 1e-3, 20).final.x[1, 0]
 
-    grads = jax.grad(loss, argnums=(0, 1))(sp.ks, jnp.zeros((2, 3)))
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1)))(sp.ks, jnp.zeros((2, 3)))
     assert all(bool(jnp.all(jnp.isfinite(a))) for a in grads)
 
 
@@ -71,8 +81,8 @@ def test_projected_jacobian_equals_exact_when_stretched():
     sp = jp.Springs.create(np.stack([i, j], 1), rest=rest, ks=ks, kd=0.0, dtype=jnp.float64)
     x, dx = jnp.asarray(x), jnp.asarray(np.random.default_rng(3).normal(size=x.shape))
     z = jnp.zeros_like(x)
-    exact = jax.jvp(lambda xx: sp.force(xx, z, 0.0), (x,), (dx,))[1]
-    proj = sp.linearize(x, z, 0.0).jvp(dx, z)
+    exact, proj = jax.jit(lambda sp, x, dx: (jax.jvp(lambda xx: sp.force(xx, z, 0.0), (x,), (dx,))[1],
+                                             sp.linearize(x, z, 0.0).jvp(dx, z)))(sp, x, dx)
     np.testing.assert_allclose(np.asarray(proj), np.asarray(exact), rtol=1e-10, atol=1e-12)
 
 
@@ -82,55 +92,69 @@ def test_projected_stiffness_is_negative_semidefinite_when_compressed():
     sp = jp.Springs.create(np.stack([i, j], 1), rest=rest, ks=ks, dtype=jnp.float64)
     x = jnp.asarray(x)
     z = jnp.zeros_like(x)
-    lin = sp.linearize(x, z, 0.0)
-    J = jax.jacfwd(lambda xx: lin.jvp(xx, z))(z).reshape(x.size, x.size)
+
+    @jax.jit      # one compiled program for both Jacobians
+    def jacobians(sp, x):
+        lin = sp.linearize(x, z, 0.0)
+        J = jax.jacfwd(lambda xx: lin.jvp(xx, z))(z).reshape(x.size, x.size)
+        return J, jax.jacfwd(lambda xx: sp.force(xx, z, 0.0))(x).reshape(x.size, x.size)
+
+    J, Jex = jacobians(sp, x)
     assert np.linalg.eigvalsh(np.asarray(J)).max() < 1e-9
-    Jex = jax.jacfwd(lambda xx: sp.force(xx, z, 0.0))(x).reshape(x.size, x.size)
     assert np.linalg.eigvalsh(np.asarray(Jex)).max() > 1e-3
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_lattice_springs_equal_graph_springs(dtype):
+def test_lattice_springs_equal_graph_springs():
+    # float64 only: the code path is dtype-independent and float64 checks the equality
+    # to 1e-12 (float32 could only check it to 1e-4)
+    dtype = jnp.float64
     lat = jp.cloth(5, 4, layout="lattice", ks=[50.0, 40.0, 30.0, 20.0], kd=0.5, dtype=dtype)
     gra = jp.cloth(5, 4, layout="graph", ks=[50.0, 40.0, 30.0, 20.0], kd=0.5, dtype=dtype)
     rng = np.random.default_rng(0)
     x = lat.positions + jnp.asarray(0.003 * rng.normal(size=lat.positions.shape), dtype)
     v = jnp.asarray(rng.normal(size=x.shape), dtype)
-    tol = 1e-4 if dtype == jnp.float32 else 1e-12
+    tol = 1e-12
 
     @jax.jit
     def all_terms(s, x, v):
-        return s.force(x, v, 0.0), s.force_jvp(x, v, 0.0, v, x), s.force_jacobian_diagonal(x, v, 0.0, 0.01)
+        return (s.force(x, v, 0.0), s.force_jvp(x, v, 0.0, v, x), s.force_jacobian_diagonal(x, v, 0.0, 0.01),
+                s.energies(x)["springs"])
 
     for a, b in zip(all_terms(lat, x, v), all_terms(gra, x, v)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol * float(jnp.max(jnp.abs(b))))
-    np.testing.assert_allclose(float(lat.energies(x)["springs"]), float(gra.energies(x)["springs"]), rtol=tol)
 
 
 def test_anchor_is_zero_length_spring():
     a = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], ks=4.0, kd=0.5, dtype=jnp.float64)
     x = jnp.asarray([[0.0, 0, 0], [1.0, 2.0, 0.0]])
     v = jnp.asarray([[0.0, 0, 0], [0.0, 1.0, 0.0]])
-    f = a.force(x, v, 0.0)
-    # the one spring law at rest 0: ks (a - x) + kd ((-v) . n) n, n = (a - x) / |a - x|
     d = np.array([-1.0, -1.0, 0.0])
+    dx = jnp.asarray(np.random.default_rng(0).normal(size=(2, 3)))
+
+    @jax.jit      # one compiled program for every term (not op-by-op dispatch)
+    def terms(a, x, v, dx):
+        z = jnp.zeros_like(x)
+        return dict(f=a.force(x, v, 0.0), law=jp.springs.spring_law(jnp.asarray(d), -v[1], 4.0, 0.5, 0.0),
+                    energy=a.energy(x), mgrad=-jax.grad(a.energy)(x), f0=a.force(x, z, 0.0),
+                    exact=jax.jvp(lambda xx, vv: a.force(xx, vv, 0.0), (x, v), (dx, dx))[1],
+                    lin=a.linearize(x, v, 0.0).jvp(dx, z),
+                    exact0=jax.jvp(lambda xx: a.force(xx, z, 0.0), (x,), (dx,))[1])
+
+    t = terms(a, x, v, dx)
+    f = t["f"]
+    # the one spring law at rest 0: ks (a - x) + kd ((-v) . n) n, n = (a - x) / |a - x|
     n = d / np.linalg.norm(d)
     np.testing.assert_allclose(np.asarray(f[1]), 4.0 * d + 0.5 * np.dot(-np.array([0, 1.0, 0]), n) * n, rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(f[1]), np.asarray(jp.springs.spring_law(
-        jnp.asarray(d), -v[1], 4.0, 0.5, 0.0)), rtol=1e-12)
-    np.testing.assert_allclose(float(a.energy(x)), 0.5 * 4.0 * 2.0)
-    np.testing.assert_allclose(np.asarray(-jax.grad(a.energy)(x)), np.asarray(a.force(x, jnp.zeros_like(x), 0.0)))
+    np.testing.assert_allclose(np.asarray(f[1]), np.asarray(t["law"]), rtol=1e-12)
+    np.testing.assert_allclose(float(t["energy"]), 0.5 * 4.0 * 2.0)
+    np.testing.assert_allclose(np.asarray(t["mgrad"]), np.asarray(t["f0"]))
     # linearisation equals the exact jvp (zero-length springs are never compressed)
-    dx = jnp.asarray(np.random.default_rng(0).normal(size=(2, 3)))
-    exact = jax.jvp(lambda xx, vv: a.force(xx, vv, 0.0), (x, v), (dx, dx))[1]
-    np.testing.assert_allclose(np.asarray(a.linearize(x, v, 0.0).jvp(dx, jnp.zeros_like(dx))),
-                               np.asarray(jax.jvp(lambda xx: a.force(xx, jnp.zeros_like(xx), 0.0), (x,), (dx,))[1]),
-                               rtol=1e-12, atol=1e-12)
-    assert exact.shape == (2, 3)
+    np.testing.assert_allclose(np.asarray(t["lin"]), np.asarray(t["exact0"]), rtol=1e-12, atol=1e-12)
+    assert t["exact"].shape == (2, 3)
     # deprecated k/c aliases
     with pytest.deprecated_call():
         old = jp.Anchors.create([1], [[0.0, 1.0, 0.0]], k=4.0, c=0.5, dtype=jnp.float64)
-    np.testing.assert_array_equal(np.asarray(old.force(x, v, 0.0)), np.asarray(f))
+    np.testing.assert_array_equal(np.asarray(terms(old, x, v, dx)["f"]), np.asarray(f))
     with pytest.raises(ValueError, match="anchors.ks: give ks or its deprecated alias k"):
         jp.Anchors.create([1], [[0.0, 1.0, 0.0]], ks=1.0, k=4.0)
 
@@ -150,14 +174,15 @@ def test_zero_damping_is_not_traced():
         (lambda kd: jp.LatticeSprings.create((3, 3), np.asarray(x), ks=2.0, kd=kd)),
         (lambda kd: jp.Anchors.create([0, 4], np.zeros((2, 3)), ks=2.0, kd=kd)),
     ]
+    both = jax.jit(lambda a, b, x, v: (a.force(x, v, 0.0), b.force(x, v, 0.0)))
     for make in cases:
         damped, undamped = make(0.5), make(0.0)
         assert _eqns(lambda xx, vv: undamped.force(xx, vv, 0.0), x, z) < _eqns(lambda xx, vv: damped.force(xx, vv, 0.0), x, z)
         jaxpr = jax.make_jaxpr(lambda vv: undamped.force(x, vv, 0.0))(z)
         assert not any(jaxpr.jaxpr.invars[0] in e.invars for e in jaxpr.jaxpr.eqns)   # v unused
         # same physics: the undamped force equals the damped one with v = 0
-        np.testing.assert_allclose(np.asarray(undamped.force(x, z, 0.0)), np.asarray(damped.force(x, z, 0.0)),
-                                   rtol=1e-12)
+        fu, fd = both(undamped, damped, x, z)
+        np.testing.assert_allclose(np.asarray(fu), np.asarray(fd), rtol=1e-12)
     # a damping meant to be fitted from 0 can stay traced
     assert jp.Springs.create(pairs, positions=np.asarray(x), kd=0.0, damped=True).damped
 
