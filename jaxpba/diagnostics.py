@@ -52,6 +52,16 @@ def diagnostics(scene, traj) -> Dict[str, jnp.ndarray]:
     report = getattr(type(scene), "energy_report", None)
     if report is None:
         raise ValueError(f"scene: {type(scene).__name__} has no diagnostics (no energy_report method)")
-    out = jax.vmap(lambda s: scene.energy_report(s))(traj.frames)
+    try:     # one compiled program per scene structure (op-by-op dispatch compiles every primitive)
+        out = _frame_reports(scene, traj.frames)
+    except Exception:    # a report that needs concrete scene values: the same vmap, run eagerly
+        out = _vmapped_reports(scene, traj.frames)
     out["times"] = traj.times
     return out
+
+
+def _vmapped_reports(scene, frames):
+    return jax.vmap(lambda s: scene.energy_report(s))(frames)
+
+
+_frame_reports = jax.jit(_vmapped_reports)

@@ -160,9 +160,10 @@ def test_checkpointed_gradient_equals_plain():
         s = scene.replace(effects=(scene.effects[0].replace(ks=(ks,) * 4),) + scene.effects[1:])
         return jp.simulate(s, s.initial_state(), 1e-3, 12, save_every=4, checkpoint=checkpoint).final.x[:, 1].sum()
 
-    g1 = jax.grad(loss)(50.0, False)
+    grad = jax.jit(jax.grad(loss), static_argnums=1)     # one program per mode (forward and backward fused)
+    g1 = grad(50.0, False)
     for mode in (True, "step"):
-        np.testing.assert_allclose(float(jax.grad(loss)(50.0, mode)), float(g1), rtol=1e-12)
+        np.testing.assert_allclose(float(grad(50.0, mode)), float(g1), rtol=1e-12)
     with pytest.raises(ValueError, match="checkpoint: expected"):
         loss(50.0, "everything")
 
