@@ -53,8 +53,9 @@ def main(argv=None):
     rng = np.random.default_rng(7)
     true_scene = make_cloth(n, TRUE)
     v0 = rng.normal(size=(n * n, 3)) * 0.05                       # a random push to excite every mode
-    target = jax.jit(lambda s, st: jp.simulate(s, st, dt, steps, save_every=every))(
-        true_scene, true_scene.initial_state(v0))
+    # simulate compiles once per scene structure: the target, fitted and initial-guess runs share it
+    run = lambda scene_state: jp.simulate(*scene_state, dt, steps, save_every=every)
+    target = run((true_scene, true_scene.initial_state(v0)))
     print(f"target: {n}x{n} cloth, {true_scene.effects[0].num_springs} springs in {len(GROUPS)} groups, "
           f"{steps} steps of {dt:g} s, {target.num_frames} frames")
 
@@ -73,8 +74,7 @@ def main(argv=None):
     print(f"\n{'group':<24}{'true':>10}{'guess':>10}{'recovered':>12}{'rel err':>10}")
     for g, name in enumerate(GROUPS):
         print(f"{name:<24}{TRUE[g]:10.3f}{GUESS[g]:10.3f}{got[g]:12.5f}{rel[g]:10.2e}")
-    sim = jax.jit(lambda p, r: p.simulate(r))
-    fitted, initial = sim(problem, res.raw), sim(problem, problem.init_raw())
+    fitted, initial = run(problem.apply(res.raw)), run(problem.apply(problem.init_raw()))
     rms = float(jnp.sqrt(jnp.mean((fitted.frames.x - target.frames.x) ** 2)))
     rms0 = float(jnp.sqrt(jnp.mean((initial.frames.x - target.frames.x) ** 2)))
     print(f"final loss {res.loss:.3e} m^2; RMS position error {rms:.3e} m (initial guess {rms0:.3e} m); "
