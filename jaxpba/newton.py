@@ -21,7 +21,8 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
   residual near the solution); if none passes either, the iteration stops (reported as
   not converged) instead of taking a bad step;
 * it stops when ``|g| <= rtol * scale + atol`` (``scale``: a force scale of the problem
-  in newtons, e.g. the applied load, so float32 and float64 can both meet it).
+  in newtons, e.g. the applied load, so float32 and float64 can both meet it; fixed, or
+  evaluated at each iterate when ``scale`` is a function).
 
 The loop is a ``lax.while_loop`` of at most ``max_iters`` iterations: not reverse-mode
 differentiable by itself; callers differentiate the *solution* by the implicit function
@@ -44,12 +45,14 @@ __all__ = ["NewtonInfo", "minimize", "root", "check_settings"]
 
 class NewtonInfo(NamedTuple):
     """What a Newton solve did: ``iterations`` (int32), ``cg_iterations`` (int32, all CG
-    iterations), ``residual`` (final |g| / scale) and ``converged`` (bool)."""
+    iterations), ``residual`` (final |g| / scale), ``converged`` (bool) and ``fallback``
+    (int32: iterations whose step came from the residual fallback line search)."""
 
     iterations: jnp.ndarray
     cg_iterations: jnp.ndarray
     residual: jnp.ndarray
     converged: jnp.ndarray
+    fallback: jnp.ndarray = 0
 
 
 def check_settings(owner: str, *, max_iters=None, cg_maxiter=None, line_search=None, **tols) -> None:
@@ -95,7 +98,9 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         w -> P^-1 w (or None).
       x0: initial guess (e.g. the inertial predictor) (N, k).
       energy: x -> () merit whose gradient is ``gradient`` (None: residual merit only).
-      scale: () force scale [N] of the stopping rule (default |g(x0)|).
+      scale: () force scale [N] of the stopping rule (default |g(x0)|), or a function
+        x -> () giving it at each iterate (the stop is then judged against the forces
+        acting where the iteration stands, e.g. at the solution, not at the start).
       step_bound: (x, dx) -> () largest admissible step fraction in (0, 1] (default 1).
       max_iters: Newton iterations at most (>= 1). rtol, atol: stopping rule.
       cg_tol: the tightest CG tolerance used; eta_max: the loosest (forcing term).
@@ -103,29 +108,39 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
     """
     dtype = x0.dtype
     eps = jnp.finfo(dtype).eps
+    tiny = jnp.finfo(dtype).tiny
     g0 = gradient(x0)
     n0 = _norm(g0)
-    scale = n0 if scale is None else jnp.asarray(scale, dtype)
-    scale = jnp.where(scale > 0, scale, 1.0)
-    thresh = rtol * scale + atol
+    if callable(scale):
+        scale_at = lambda x: jnp.asarray(scale(x), dtype)          # noqa: E731
+    else:
+        fixed = n0 if scale is None else jnp.asarray(scale, dtype)
+        fixed = jnp.where(fixed > 0, fixed, 1.0)
+        scale_at = lambda x: fixed                                   # noqa: E731
+
+    def thresh_of(sc):
+        return rtol * sc + atol
+
     merit = (lambda x: energy(x).astype(dtype)) if energy is not None else (lambda x: jnp.zeros((), dtype))
     e0 = merit(x0)
     zero = jnp.asarray(0, jnp.int32)
 
     def cond(c):
-        x, g, gn, e, it, ncg, stalled = c
-        return (it < max_iters) & (gn > thresh) & ~stalled & jnp.isfinite(gn)
+        x, g, gn, e, sc, it, ncg, nfb, stalled = c
+        return (it < max_iters) & (gn > thresh_of(sc)) & ~stalled & jnp.isfinite(gn)
 
     def body(c):
-        x, g, gn, e, it, ncg, _ = c
+        x, g, gn, e, sc, it, ncg, nfb, _ = c
+        thresh = thresh_of(sc)
+        scale = jnp.maximum(sc, tiny)
         A, P = linearize(x)
         eta = jnp.minimum(eta_max, gn / scale)
-        eta = jnp.maximum(eta, 0.3 * thresh / jnp.maximum(gn, jnp.finfo(dtype).tiny))
+        eta = jnp.maximum(eta, 0.3 * thresh / jnp.maximum(gn, tiny))
         eta = jnp.clip(eta, cg_tol, eta_max)
         dx, cginfo = pcg(A, -g, P, tol=eta, maxiter=cg_maxiter)
         dx = jnp.where(jnp.isfinite(dx), dx, 0.0)
         smax = _row_max(dx)
-        a0 = jnp.minimum(1.0, max_step / jnp.maximum(smax, jnp.finfo(dtype).tiny)).astype(dtype)
+        a0 = jnp.minimum(1.0, max_step / jnp.maximum(smax, tiny)).astype(dtype)
         if step_bound is not None:
             a0 = jnp.minimum(a0, step_bound(x, dx).astype(dtype))
         slope = jnp.sum(g * dx)
@@ -165,12 +180,15 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
             def fallback(_):
                 return lax.while_loop(ls_cond, resid_body, (a0, zero, jnp.asarray(False), x, g, gn, e))
 
+            used = ~ok
             _, _, ok, xn, gnew, gnn, en = lax.cond(ok, lambda _: (a0, zero, ok, xn, gnew, gnn, en), fallback, None)
-        return xn, gnew, gnn, en, it + 1, ncg + cginfo.iterations, ~ok
+            nfb = nfb + used.astype(jnp.int32)
+        return xn, gnew, gnn, en, scale_at(xn), it + 1, ncg + cginfo.iterations, nfb, ~ok
 
-    carry = (x0, g0, n0, e0, zero, zero, jnp.asarray(False))
-    x, g, gn, _, it, ncg, _ = lax.while_loop(cond, body, carry)
-    return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / scale, converged=gn <= thresh)
+    carry = (x0, g0, n0, e0, scale_at(x0), zero, zero, zero, jnp.asarray(False))
+    x, g, gn, _, sc, it, ncg, nfb, _ = lax.while_loop(cond, body, carry)
+    return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / jnp.maximum(sc, tiny),
+                         converged=gn <= thresh_of(sc), fallback=nfb)
 
 
 def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Optional[Callable] = None,
@@ -197,4 +215,4 @@ def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Option
     x, aux = lax.custom_root(gradient, x0, solve, tangent_solve, has_aux=True)
     aux = jax.lax.stop_gradient(aux)
     return x, NewtonInfo(iterations=aux[0].astype(jnp.int32), cg_iterations=aux[1].astype(jnp.int32),
-                         residual=aux[2], converged=aux[3] > 0.5)
+                         residual=aux[2], converged=aux[3] > 0.5, fallback=aux[4].astype(jnp.int32))

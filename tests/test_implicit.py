@@ -31,7 +31,9 @@ def test_stiff_cloth_converges_every_step():
 
 
 def test_unconverged_steps_are_reported():
-    scene = jp.cloth(8, ks=1e8, dtype=np.float64)
+    # one Newton iteration cannot solve a stiff, nonlinear (edge-pinned, swinging) cloth
+    # step; a 4 x 4 cloth is as nonlinear as a larger one and cheaper to run
+    scene = jp.cloth(4, ks=1e8, dtype=np.float64)
     integ = jp.ImplicitEuler(newton_iters=1)
     with pytest.warns(RuntimeWarning, match=r"3 of 3 implicit steps did not converge \(first at step 1"):
         tr = jp.simulate(scene, scene.initial_state(), 1e-2, 3, integrator=integ)
@@ -52,8 +54,10 @@ def test_bad_settings_raise(kw, field):
         fem.FEMImplicitEuler(**kw)
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, F64])
-@pytest.mark.parametrize("model", ["corotated", "stable_neo_hookean", "neo_hookean"])
+# the projected-stiffness derivative path is dtype-independent: float64 for every model
+# (where the value can be checked against K linear in E), float32 on one representative
+@pytest.mark.parametrize("model, dtype", [("corotated", F64), ("stable_neo_hookean", F64), ("neo_hookean", F64),
+                                          ("neo_hookean", jnp.float32)])
 def test_projected_stiffness_derivative_finite_at_repeated_eigenvalues(model, dtype):
     mesh = fem.box(1, 1, 1, dtype=dtype)
     w = jnp.asarray(np.random.default_rng(0).normal(size=mesh.rest.shape), dtype)
@@ -62,12 +66,14 @@ def test_projected_stiffness_derivative_finite_at_repeated_eigenvalues(model, dt
         el = fem.Elastic.create(mesh, model=model, youngs=E, poisson=0.3, projected=True)
         return jnp.sum(el.stiffness(x).matvec(w) * w)
 
-    g = jax.jit(jax.grad(f, argnums=(0, 1)))
-    for x in (mesh.rest, 1.1 * mesh.rest):            # rest shape, uniform stretch
-        gE, gx = g(jnp.asarray(1e3, dtype), x)
-        assert np.isfinite(float(gE)) and np.isfinite(np.asarray(gx)).all()
-        if dtype == F64:                                # K is linear in E (mu, lam proportional)
-            np.testing.assert_allclose(float(gE), float(f(1e3, x)) / 1e3, rtol=1e-8)
+    # rest shape and uniform stretch (repeated singular values) in one compiled call
+    xs = jnp.stack([mesh.rest, 1.1 * mesh.rest])
+    vg = jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1)), in_axes=(None, 0)))
+    val, (gE, gx) = vg(jnp.asarray(1e3, dtype), xs)
+    assert np.isfinite(np.asarray(gE)).all() and np.isfinite(np.asarray(gx)).all()
+    assert (np.asarray(val) > 0).all()                  # w^T K w of a PSD K, w generic
+    if dtype == F64:                                    # K is linear in E (mu, lam proportional)
+        np.testing.assert_allclose(np.asarray(gE), np.asarray(val) / 1e3, rtol=1e-8)
 
 
 def _tet_scene(model):
@@ -79,42 +85,51 @@ def _tet_scene(model):
 
 
 @functools.partial(jax.jit, static_argnames=("steps",))
-def _final(scene, state, steps):
-    tr = jp.simulate(scene, state, 0.02, steps, integrator=jp.ImplicitEuler(), save_every=steps)
-    return tr.final, tr.stats
+def _rollout(scene, state, steps):
+    """Every frame's positions and velocities (tiny meshes), the final state and the stats."""
+    tr = jp.simulate(scene, state, 0.02, steps, integrator=jp.ImplicitEuler())
+    return tr.frames.x, tr.frames.v, tr.final, tr.stats
+
+
+def _momentum_drift(scene, vs):
+    """Largest |sum m v| over the frames, relative to the largest sum m |v| (no external
+    force, mass-proportional damping: the net momentum starts at 0 and must stay there)."""
+    m = np.asarray(scene.mass)[None, :, None]
+    v = np.asarray(vs)
+    P = np.linalg.norm((m * v).sum(1), axis=-1)
+    return P.max() / max((m[..., 0] * np.linalg.norm(v, axis=-1)).sum(1).max(), 1e-300)
 
 
 @pytest.mark.parametrize("model", ["linear", "stvk", "corotated", "neo_hookean", "stable_neo_hookean"])
 def test_inverted_meshes_recover(model):
     """A tet pushed through its opposite face, and one fully mirrored, under implicit Euler:
-    positions stay within the mesh size, energies finite; inversion-safe models recover."""
+    positions stay within the mesh size all along, energies finite, net momentum 0;
+    inversion-safe models recover."""
     mesh, scene = _tet_scene(model)
     el = scene.effects[0]
     pushed = mesh.rest.at[3, 2].set(-0.5)
     mirrored = mesh.rest.at[:, 0].multiply(-1.0)
-    for x0, bound in ((pushed, 3.0), (mirrored, 3.0 if model != "neo_hookean" else 100.0)):
-        # neo-Hookean's quadratic continuation of log J below J_MIN stores ~1e9 J in the
-        # mirrored tet (J = -1): released, it flies apart before damping catches it
+    for x0 in (pushed, mirrored):
         J0 = float(jnp.linalg.det(fem.deformation_gradient(x0, mesh.elements, mesh.Dm_inv))[0])
         assert J0 < 0
-        s, st = _final(scene, scene.initial_state(positions=x0), 100)
-        x = np.asarray(s.x)
+        xs, vs, s, st = _rollout(scene, scene.initial_state(positions=x0), 100)
+        xs = np.asarray(xs)
         c0 = np.asarray(x0).mean(0)
-        assert np.isfinite(x).all() and np.abs(x - c0).max() < bound, (model, np.abs(x).max())
+        assert np.isfinite(xs).all() and np.abs(xs - c0).max() < 3.0, (model, np.abs(xs - c0).max())
+        assert _momentum_drift(scene, vs) < 1e-4, (model, _momentum_drift(scene, vs))
         # (late steps near rest may stop at ~1e-5 relative: the force scale itself -> 0 there)
         assert float(st.max_residual) < 1e-3
         assert np.isfinite(float(el.energy(s.x)))
-        if model in ("corotated", "stable_neo_hookean") or (model == "neo_hookean" and x0 is pushed):
+        if model in ("corotated", "stable_neo_hookean", "neo_hookean"):
             J = float(jnp.linalg.det(fem.deformation_gradient(s.x, mesh.elements, mesh.Dm_inv))[0])
             assert J > 0.9, (model, J)
             assert float(el.energy(s.x)) < 1e-3 * float(el.energy(x0))
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 11): recovery is finite and J > 0 again, but the "
-                   "whole mesh drifts ~4.7 m in 100 steps with no external force (net momentum gained while "
-                   "un-inverting); positions are not yet bounded by the mesh size")
 def test_recovery_mesh_neo_hookean_one_vertex_through():
-    """neo-Hookean square mesh, one interior vertex pushed through its neighbours."""
+    """neo-Hookean square mesh, one interior vertex pushed through its neighbours: every
+    element recovers J > 0, the mesh stays where it was (no net momentum is gained while
+    it un-inverts: issue 11's drift came from accepting unbalanced steps), energy drains."""
     mesh = fem.rectangle(3, 3, dtype=F64)
     el = fem.Elastic.create(mesh, model="neo_hookean", youngs=1e3, poisson=0.3, density=10.0)
     m = fem.lumped_mass(mesh, 10.0)
@@ -125,11 +140,19 @@ def test_recovery_mesh_neo_hookean_one_vertex_through():
     x0 = mesh.embed().at[k, 0].add(0.6).at[k, 1].add(0.5)
     J0 = jnp.linalg.det(fem.deformation_gradient(x0[:, :2], mesh.elements, mesh.Dm_inv))
     assert float(J0.min()) < 0
-    s, st = _final(scene, scene.initial_state(positions=x0), 100)
-    x = np.asarray(s.x)
-    assert np.isfinite(x).all() and np.abs(x[:, :2] - X[:, :2].mean(0)).max() < 3.0
+    xs, vs, s, st = _rollout(scene, scene.initial_state(positions=x0), 100)
+    xs = np.asarray(xs)
+    assert np.isfinite(xs).all() and np.abs(xs[..., :2] - X[:, :2].mean(0)).max() < 3.0
+    drift = _momentum_drift(scene, vs)
+    assert drift < 1e-4, drift
+    # centre of mass stays put (it moved ~4.7 m before the fix)
+    mm = np.asarray(m)[:, None]
+    com = (mm * xs[-1]).sum(0) / mm.sum()
+    np.testing.assert_allclose(com, (mm * np.asarray(x0)).sum(0) / mm.sum(), atol=1e-3)
     J = jnp.linalg.det(fem.deformation_gradient(s.x[:, :2], mesh.elements, mesh.Dm_inv))
     assert float(J.min()) > 0.5 and np.isfinite(float(el.energy(s.x)))
+    assert float(el.energy(s.x)) < 1e-3 * float(el.energy(x0))
+    assert float(st.max_residual) < 1e-3
 
 
 def test_implicit_rollout_gradient_matches_central_differences():
@@ -150,11 +173,13 @@ def test_implicit_rollout_gradient_matches_central_differences():
         return jnp.mean(tr.final.x[tip, 1]), tr.stats.num_unconverged
 
     p = jnp.asarray([2e3, 50.0])
-    (val, nbad), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(p)
+    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    (val, nbad), g = vg(p)
     assert int(nbad) == 0
     h = jnp.asarray([2.0, 0.05])
-    pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
-    vals = jax.jit(jax.vmap(lambda q: loss(q)[0]))(pts)
-    fd = (vals[:2] - vals[2:]) / (2 * h)
+    # the central differences reuse the one compiled value-and-grad (a separate forward
+    # compile costs more than four tiny rollouts)
+    vals = [float(vg(q)[0][0]) for q in (p + jnp.diag(h)[0], p + jnp.diag(h)[1], p - jnp.diag(h)[0], p - jnp.diag(h)[1])]
+    fd = (np.asarray(vals[:2]) - np.asarray(vals[2:])) / (2 * np.asarray(h))
     assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
     np.testing.assert_allclose(g, fd, rtol=1e-5)

@@ -19,9 +19,13 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
   never raises the merit;
-* stopping rule ``|g| <= rtol * scale + atol`` with ``scale`` [N] the largest force of
-  any single effect at the predictor, or ``|g(x_pred)|`` if larger (float32 and float64
-  can both meet a relative tolerance of that physical size).
+* stopping rule ``|g| <= rtol * scale + atol`` with ``scale`` [N] the larger of the
+  inertial force ``|M (x - x_pred)| / dt^2`` and the largest force of any single effect,
+  both at the current iterate x (the terms g balances, so float32 and float64 can both
+  meet a relative tolerance of that size), or the same force scale at the predictor if
+  larger, but never more than ``PREDICTOR_SCALE_CAP`` (100) times the one at x: judged
+  at the solution, not at the predictor, whose forces can be orders of magnitude larger
+  (an inverted mesh's: accepting 1e-6 of those let a mesh gain momentum, issue 11).
 
 Gradients: the step's solution is differentiated by the implicit function theorem
 (``lax.custom_root``): one adjoint CG solve with the exact Jacobian at the converged
@@ -140,6 +144,11 @@ def _force_scale(system, x, v, t, ctx, free):
 
 #: the relative tolerance never goes below this many machine epsilons of the state dtype
 RTOL_FLOOR_EPS = 500.0
+#: the stopping rule's force scale is the force at the iterate, loosened by the predictor's
+#: force scale by at most this factor (stiff cloth, ks = 1e8: block-Jacobi CG cannot resolve
+#: 1e-6 of the forces at the solution, it stalls near 3e-5 of them; the predictor's scale,
+#: 1e4 times larger there, hid residuals of 1 % of the real forces before this cap)
+PREDICTOR_SCALE_CAP = 100.0
 
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
@@ -185,7 +194,17 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         P, _ = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
         return A, P
 
-    scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free), jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
+    pred_scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free),
+                             jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
+
+    def scale(x):
+        # the forces balanced at x: inertia M (x - x_pred) / dt^2 and each effect's force at
+        # (x, v(x)); the predictor's force scale counts only up to PREDICTOR_SCALE_CAP times
+        # that (an inverted mesh's predictor forces are ~1e11 N: 1e-6 of them accepted steps
+        # whose residual was the whole elastic force, and the mesh gained momentum)
+        inertia = jnp.sqrt(jnp.sum((free * Mh * (x - x_pred)) ** 2))
+        here = jnp.maximum(_force_scale(system, x, (x - x0) / dt, t1, ctx, free), inertia)
+        return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
     x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
@@ -221,8 +240,9 @@ class ImplicitEuler(Integrator):
     Attributes:
       newton_iters: maximal Newton iterations per step (>= 1; a converged step stops early,
         so a generous cap costs nothing where it is not needed: stiff cloth takes ~70 from rest).
-      rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the largest
-        single-effect force at the predictor); rtol is raised to ``500 eps`` of the state
+      rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the larger of
+        the inertial force and the largest single-effect force at the iterate, loosened by
+        the predictor's at most 100-fold); rtol is raised to ``500 eps`` of the state
         dtype where it asks for more (6e-5 in float32).
       cg_tol: tightest relative CG tolerance (the forcing term is looser early on);
       cg_maxiter: CG iteration cap per Newton iteration (>= 1).
