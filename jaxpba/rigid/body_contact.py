@@ -96,6 +96,13 @@ def _default_ground():
     return (Plane.create(),)
 
 
+def default_window(num_bodies: int) -> int:
+    """Sort-and-sweep successors tested per body: 16, or sqrt(B) + 1 when larger (bodies
+    spread over a plane put ~sqrt(B) of them in one slab of the sweep axis; a grid of
+    1,024 boxes overflowed a window of 16)."""
+    return max(16, int(math.ceil(math.sqrt(max(int(num_bodies), 1)))) + 1)
+
+
 def _check_common(self, name):
     fields = ("margin",) if isinstance(self, BodyContact) else ("friction", "margin")   # BodyContact: material
     for fld in fields:
@@ -308,7 +315,7 @@ class BodyContact(MaterialFields):
     @classmethod
     def create(cls, bodies: Sequence, *, colliders=None, restitution=0.0, friction=0.5, bounce_speed=0.2,
                correction=0.2, recovery_speed=1.0, slop=1e-4, margin=0.01, iterations: int = 20,
-               push_iterations: int = 10, pair_capacity=None, window: int = 16, contact_capacity=None,
+               push_iterations: int = 10, pair_capacity=None, window=None, contact_capacity=None,
                check: bool = False, dtype=None) -> "BodyContact":
         """Contact for ``bodies`` (the list given to ``RigidScene.create``, or a ShapeSet).
 
@@ -326,7 +333,7 @@ class BodyContact(MaterialFields):
         from ..simulate import check_count
         iterations = check_count("BodyContact.iterations", iterations, 1)
         push_iterations = check_count("BodyContact.push_iterations", push_iterations, 1)
-        window = check_count("BodyContact.window", window, 1)
+        window = default_window(B) if window is None else check_count("BodyContact.window", window, 1)
         out = cls(shapes=shapes, colliders=colliders, material=material, margin=jnp.asarray(margin, dtype),
                   iterations=iterations, push_iterations=push_iterations,
                   pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
@@ -440,7 +447,7 @@ class SmoothBodyContact:
 
     @classmethod
     def create(cls, bodies, *, colliders=None, stiffness=1e5, damping=1.0, friction=0.5, smoothing=1e-3,
-               slip=1e-2, margin=0.02, pair_capacity=None, window: int = 16, contact_capacity=None,
+               slip=1e-2, margin=0.02, pair_capacity=None, window=None, contact_capacity=None,
                dtype=None) -> "SmoothBodyContact":
         dtype = dtype or jnp.result_type(float)
         shapes = _shapes_from(bodies, dtype)
@@ -450,7 +457,7 @@ class SmoothBodyContact:
         f = lambda x: jnp.asarray(x, dtype)
         out = cls(shapes=shapes, colliders=colliders, stiffness=f(stiffness), damping=f(damping),
                   friction=f(friction), smoothing=f(smoothing), slip=f(slip), margin=f(margin),
-                  pair_capacity=int(pair_capacity or max(2 * B, 1)), window=int(window),
+                  pair_capacity=int(pair_capacity or max(2 * B, 1)), window=default_window(B) if window is None else int(window),
                   contact_capacity=int(contact_capacity or max(16 * B, 64)))
         _check_common(out, "SmoothBodyContact")
         V.check_scalar_positive("SmoothBodyContact.stiffness", stiffness)
