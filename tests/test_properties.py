@@ -293,8 +293,9 @@ RIGID_BAD = [
     ("g", _bad_spec("g"), st.integers(0, 5).filter(lambda n: n != 3).map(np.ones), ("penalty", "impulse"),
      r"^Gravity.g: expected shape \(3\)"),
     ("linear", _bad_spec("linear"), negative_or_nan, ("penalty", "impulse"), r"^Damping.linear: (must be >= 0|non-finite)"),
-    ("angular", _bad_spec("angular"), st.lists(floats(0, 1), min_size=3, max_size=5).map(np.array),
-     ("penalty", "impulse"), r"^Damping.angular: expected a scalar or shape \(\d\)"),
+    # 5 or 6 values: never the body count (4 with penalty contact, 2 with impulse)
+    ("angular", _bad_spec("angular"), st.lists(floats(0, 1), min_size=5, max_size=6).map(np.array),
+     ("penalty", "impulse"), r"^Damping.angular: expected a scalar or shape \(\d+,?\)"),
     ("restitution", _bad_spec("restitution"), st.one_of(floats(1.001, 10), floats(-10, -1e-6), st.just(NAN)),
      ("penalty", "impulse"), r"^(Impulse|Penalty)Contact.restitution: (must be in \[0, 1\]|non-finite)"),
     ("restitution", _bad_spec("restitution"), st.lists(floats(0, 1), min_size=2, max_size=4).map(np.array),
