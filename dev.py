@@ -42,7 +42,7 @@ def main(argv):
         ensure_env("viz")
         return subprocess.call([str(PY), str(ROOT / "examples" / "demo.py"), *rest], cwd=ROOT, env=env)
     ensure_env("test")
-    workers = (["-n", str(min(os.cpu_count() or 1, 4)), "--dist", "worksteal"] if (os.cpu_count() or 1) > 1 else [])
+    workers = ["-n", str(min(os.cpu_count() or 1, 4))] if (os.cpu_count() or 1) > 1 else []
     rc = subprocess.call([str(PY), "-m", "pytest", "-q", *workers, *rest], cwd=ROOT, env=env)
     return rc
 
