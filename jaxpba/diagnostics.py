@@ -54,10 +54,16 @@ def diagnostics(scene, traj) -> Dict[str, jnp.ndarray]:
         raise ValueError(f"scene: {type(scene).__name__} has no diagnostics (no energy_report method)")
     try:     # one compiled program per scene structure (op-by-op dispatch compiles every primitive)
         out = _frame_reports(scene, traj.frames)
-    except Exception:    # a report that needs concrete scene values: the same vmap, run eagerly
+    except _NEEDS_CONCRETE:    # a report that needs concrete scene values: the same vmap, run eagerly
         out = _vmapped_reports(scene, traj.frames)
     out["times"] = traj.times
     return out
+
+
+# a report that reads scene values on the host cannot be traced; only these retry eagerly
+# (any other error is the report's own and is raised as is)
+_NEEDS_CONCRETE = (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError,
+                   jax.errors.TracerArrayConversionError, jax.errors.TracerIntegerConversionError)
 
 
 def _vmapped_reports(scene, frames):
