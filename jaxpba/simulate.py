@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import progress as _progress
 from . import struct
 
 __all__ = ["simulate", "scan_frames", "Trajectory", "NonFiniteError", "UnconvergedError", "SolverStats", "check_dt",
@@ -226,7 +227,7 @@ def check_count(name: str, value, minimum: int = 0) -> int:
 
 def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int = 1,
              save: Optional[Callable] = None, checkpoint: bool = False,
-             check: bool = False, unroll: int = 1) -> Trajectory:
+             check: bool = False, unroll: int = 1, progress: bool = False) -> Trajectory:
     """Advance ``state`` by ``steps`` steps of size ``dt`` and return saved frames.
 
     Compiled code is cached per scene *structure* and static options: a second call with
@@ -260,6 +261,12 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`). Scenes may
         also raise on unstable settings found before the run.
       unroll: inner scan unroll factor (static).
+      progress: show a progress bar (tqdm when installed, else a line every ~10%, on
+        stderr), moved from inside the compiled scan once per saved frame by a host
+        callback (static; off by default). The compiled program does not depend on the
+        values, so it is still compiled once; under ``vmap`` the bar follows the members
+        together. Pick ``save_every`` so that there are not many thousands of frames:
+        each frame's callback costs a host round trip.
 
     Returns:
       :class:`Trajectory` with ``num_frames = steps // save_every + 1``.
@@ -269,6 +276,8 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
     unroll = check_count("unroll", unroll, 1)
     if checkpoint not in CHECKPOINT_MODES:
         raise ValueError(f"checkpoint: expected False, True, 'step', 'frame' or 'segments', got {checkpoint!r}")
+    if not isinstance(progress, (bool, np.bool_)):
+        raise ValueError(f"progress: must be True or False, got {progress!r}")
     check_dt(dt)
     if integrator is None:
         integrator = scene.default_integrator
@@ -276,7 +285,8 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
     if preflight is not None:
         preflight(state, dt, integrator=integrator, check=check)
     traj = _simulate_jit(scene, state, dt, steps=steps, integrator=_cache_key(integrator), save_every=save_every,
-                         save=save, checkpoint=checkpoint, check=check, unroll=unroll)
+                         save=save, checkpoint=checkpoint, check=check, unroll=unroll,
+                         progress=bool(progress))
     if check and _is_concrete(traj.first_nonfinite) and int(np.asarray(traj.first_nonfinite)) >= 0:
         raise NonFiniteError.for_scene(int(np.asarray(traj.first_nonfinite)), scene, dt, integrator)
     st = traj.stats
@@ -380,7 +390,8 @@ def _cache_key(integrator):
     return integrator
 
 
-def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll):
+def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll,
+                   progress=False):
     dt = jnp.asarray(dt, dtype=jnp.result_type(state.t))
     probe = _stats_integrator(integrator)
     with_stats = probe is not None
@@ -409,9 +420,16 @@ def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, che
         return s, bad, k, st
 
     emit_save = save if save is not None else (lambda s: s)
+
+    def emit(c):
+        if progress:
+            jax.debug.callback(_progress.tick, c[2], steps)
+        return c[0].t, emit_save(c[0]), c[3]
+
     carry = (state, jnp.asarray(-1, i32), jnp.asarray(0, i32), zeros)
-    carry, out = scan_frames(one, carry, steps, save_every, lambda c: (c[0].t, emit_save(c[0]), c[3]),
-                             checkpoint=checkpoint, unroll=unroll)
+    carry, out = scan_frames(one, carry, steps, save_every, emit, checkpoint=checkpoint, unroll=unroll)
+    if progress and steps % save_every:
+        jax.debug.callback(_progress.tick, carry[2], steps)   # the steps after the last frame
     stats = None
     frames_out = None
     if out is not None:
@@ -432,4 +450,4 @@ def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, che
 
 
 _simulate_jit = jax.jit(_simulate_impl, static_argnames=("steps", "integrator", "save_every", "save",
-                                                         "checkpoint", "check", "unroll"))
+                                                         "checkpoint", "check", "unroll", "progress"))

@@ -10,6 +10,7 @@ from typing import Any, Callable, Dict, NamedTuple, Optional
 import jax
 import numpy as np
 
+from ..progress import ProgressBar
 from ..simulate import check_count
 from .checkpoint import CheckpointError, check_writable, fingerprint, load_fit_state, save_fit_state
 from .step import compiled_step
@@ -79,27 +80,14 @@ def _rel_change(new, old) -> float:
 
 
 class _Progress:
-    """tqdm when importable (and ``progress`` is True), else a plain line every ~10%."""
+    """The fit's bar (:class:`jaxpba.progress.ProgressBar`), or nothing when ``progress`` is off."""
 
     def __init__(self, enabled, start, total, out):
-        self.bar, self.out, self.total = None, out, total
-        self.every = max(1, (total - start) // 10)
-        self.enabled = bool(enabled) and total > start
-        if self.enabled:
-            try:
-                from tqdm.auto import tqdm
-                self.bar = tqdm(total=total, initial=start, desc="fit", file=out, leave=True)
-            except ImportError:
-                self.bar = None
+        self.bar = ProgressBar(total, start=start, desc="fit", out=out) if enabled and total > start else None
 
     def update(self, k, val, gnorm):
-        if not self.enabled:
-            return
         if self.bar is not None:
-            self.bar.set_postfix(loss=f"{val:.3e}", grad=f"{gnorm:.2e}", refresh=False)
-            self.bar.update(1)
-        elif (k + 1) % self.every == 0 or k + 1 == self.total:
-            print(f"fit {k + 1}/{self.total}  loss {val:.6e}  |grad| {gnorm:.3e}", file=self.out, flush=True)
+            self.bar.update_to(k + 1, loss=f"{val:.6e}", **{"|grad|": f"{gnorm:.3e}"})
 
     def close(self):
         if self.bar is not None:
