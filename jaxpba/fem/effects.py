@@ -129,7 +129,7 @@ class Elastic(Effect):
     def linearize(self, x, v, t, ctx=None) -> Linearization:
         """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
         ``projected=False``, then the exact per-element Hessians)."""
-        return Linearization(K=self.stiffness(x), x=x)
+        return Linearization(K=self.stiffness(x).assembled(self.mesh.pattern), x=x)
 
     # -- added for the implicit solver (feasibility filter) --
     def feasible_step(self, x, dx, ctx=None, *, keep=0.1, halvings=12):
@@ -240,7 +240,7 @@ class RayleighDamping(Effect):
             a = self.alpha.astype(x.dtype)
             m = self.mass[:, None].astype(x.dtype)
             return _Linearization(lambda dx, dv: -a * m * dv, lambda dt: jnp.broadcast_to(dt * a * m, x.shape))
-        return Linearization(K=self.elastic.stiffness(x), x=x, mass=self.mass if self.use_alpha else None, k_dx=0.0,
+        return Linearization(K=self.elastic.stiffness(x).assembled(self.elastic.mesh.pattern), x=x, mass=self.mass if self.use_alpha else None, k_dx=0.0,
                              k_dv=self.beta.astype(x.dtype), m_dv=self.alpha.astype(x.dtype))
 
     def stability_terms(self, ctx):

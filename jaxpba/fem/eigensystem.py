@@ -28,14 +28,21 @@ __all__ = ["jacobi_eigh", "fast_svd_rv", "projected_hessian", "exact_hessian"]
 def jacobi_eigh(A, sweeps: int = 5):
     """Eigen-decomposition of a batch (E, d, d) of symmetric matrices by cyclic Jacobi.
 
-    Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T`` (unsorted).
+    Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T`` (unsorted). The rotations
+    act on the (E,) entries elementwise (no batched small matrix products, which XLA
+    CPU runs one element at a time).
     """
     d = A.shape[-1]
     pairs = list(itertools.combinations(range(d), 2))
-    eye = jnp.eye(d, dtype=A.dtype)
+    a = {(i, j): A[:, i, j] for i in range(d) for j in range(i, d)}
+    one, zero = jnp.ones_like(A[:, 0, 0]), jnp.zeros_like(A[:, 0, 0])
+    Q = [[one if i == j else zero for j in range(d)] for i in range(d)]
 
-    def rotate(A, Q, p, q):
-        app, aqq, apq = A[:, p, p], A[:, q, q], A[:, p, q]
+    def get(a, i, j):
+        return a[(i, j)] if i <= j else a[(j, i)]
+
+    def rotate(a, Q, p, q):
+        app, aqq, apq = a[(p, p)], a[(q, q)], a[(p, q)]
         small = jnp.abs(apq) < 1e-30
         tau = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
         t = jnp.sign(tau) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
@@ -43,20 +50,45 @@ def jacobi_eigh(A, sweeps: int = 5):
         t = jnp.where(small, 0.0, t)
         c = 1.0 / jnp.sqrt(1.0 + t * t)
         s = t * c
-        # rotation J in the (p, q) plane: A <- J^T A J, Q <- Q J
-        J = (eye + (c - 1.0)[:, None, None] * (eye[p][:, None] * eye[p][None, :] + eye[q][:, None] * eye[q][None, :])
-             + s[:, None, None] * (eye[p][:, None] * eye[q][None, :] - eye[q][:, None] * eye[p][None, :]))
-        return jnp.swapaxes(J, 1, 2) @ A @ J, Q @ J
+        # rotation J in the (p, q) plane (J_pp = J_qq = c, J_pq = s, J_qp = -s):
+        # A <- J^T A J, Q <- Q J
+        b = dict(a)
+        for r in range(d):
+            if r in (p, q):
+                continue
+            arp, arq = get(a, r, p), get(a, r, q)
+            b[tuple(sorted((r, p)))] = c * arp - s * arq
+            b[tuple(sorted((r, q)))] = s * arp + c * arq
+        b[(p, p)] = c * c * app - 2.0 * s * c * apq + s * s * aqq
+        b[(q, q)] = s * s * app + 2.0 * s * c * apq + c * c * aqq
+        b[(p, q)] = (c * c - s * s) * apq + s * c * (app - aqq)
+        Qn = [row[:] for row in Q]
+        for r in range(d):
+            Qn[r][p] = c * Q[r][p] - s * Q[r][q]
+            Qn[r][q] = s * Q[r][p] + c * Q[r][q]
+        return b, Qn
 
-    def sweep(_, c):
-        A, Q = c
+    keys = sorted(a)
+
+    def sweep(_, carry):
+        av, Qv = carry
+        a = dict(zip(keys, av))
+        Q = [list(Qv[r * d:(r + 1) * d]) for r in range(d)]
         for p, q in pairs:
-            A, Q = rotate(A, Q, p, q)
-        return A, Q
+            a, Q = rotate(a, Q, p, q)
+        return tuple(a[k] for k in keys), tuple(Q[r][c] for r in range(d) for c in range(d))
 
-    Q = jnp.broadcast_to(eye, A.shape)
-    A, Q = jax.lax.fori_loop(0, sweeps, sweep, (A, Q))
-    return jnp.diagonal(A, axis1=1, axis2=2), Q
+    av, Qv = jax.lax.fori_loop(0, sweeps, sweep, (tuple(a[k] for k in keys),
+                                                   tuple(Q[r][c] for r in range(d) for c in range(d))))
+    a = dict(zip(keys, av))
+    w = jnp.stack([a[(i, i)] for i in range(d)], -1)
+    Qm = jnp.stack([jnp.stack(Qv[r * d:(r + 1) * d], -1) for r in range(d)], -2)
+    return w, Qm
+
+
+def _det(M):
+    from .materials import det
+    return det(M)
 
 
 def _cross(a, b):
@@ -75,7 +107,7 @@ def fast_svd_rv(F, sweeps: int = 5):
     order = jnp.argsort(-w, axis=1)
     w = jnp.take_along_axis(w, order, axis=1)
     V = jnp.take_along_axis(V, order[:, None, :], axis=2)
-    V = V.at[:, :, -1].multiply(jnp.sign(jnp.linalg.det(V))[:, None])   # proper rotation
+    V = V.at[:, :, -1].multiply(jnp.sign(_det(V))[:, None])   # proper rotation
     FV = F @ V                                                           # columns s_k u_k
     eps = jnp.finfo(F.dtype).tiny ** 0.5
     e = jnp.eye(d, dtype=F.dtype)
@@ -104,7 +136,7 @@ def _eigensystem(psi, F, mu, lam):
     U, s, V = fast_svd_rv(F)
 
     def Psi(sig, m, l):
-        return psi(jnp.diag(sig), m, l)
+        return psi(sig[:, None] * jnp.eye(d, dtype=sig.dtype), m, l)
 
     g = jax.vmap(jax.grad(Psi))(s, mu, lam)                 # (E, d)
     A = jax.vmap(jax.hessian(Psi))(s, mu, lam)              # (E, d, d)
@@ -112,7 +144,7 @@ def _eigensystem(psi, F, mu, lam):
     # scaling modes: D_k = U diag(QA[:, :, k]) V^T
     modes, vals = [], []
     for k in range(d):
-        Dk = jnp.einsum("eia,ea,eja->eij", U, QA[:, :, k], V)
+        Dk = jnp.sum(U[:, :, None, :] * QA[:, None, None, :, k] * V[:, None, :, :], axis=-1)
         modes.append(Dk.reshape(E, d * d))
         vals.append(wA[:, k])
     tol = 1e3 * jnp.finfo(F.dtype).eps

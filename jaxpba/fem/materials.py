@@ -56,6 +56,22 @@ def corotated(F, mu, lam):
     return linear_density(_strain.corotated(F), mu, lam)
 
 
+def det(F):
+    """Determinant of a (..., d, d) matrix, d <= 3, by its explicit formula (batched
+    ``jnp.linalg.det`` is an LU factorisation per element, and autodiff through it
+    costs more again)."""
+    d = F.shape[-1]
+    if d == 1:
+        return F[..., 0, 0]
+    if d == 2:
+        return F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
+    if d == 3:
+        return (F[..., 0, 0] * (F[..., 1, 1] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 1])
+                - F[..., 0, 1] * (F[..., 1, 0] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 0])
+                + F[..., 0, 2] * (F[..., 1, 0] * F[..., 2, 1] - F[..., 1, 1] * F[..., 2, 0]))
+    return jnp.linalg.det(F)
+
+
 def _safe_log(J, jmin=J_MIN):
     """log J for J >= jmin, its 2nd-order Taylor continuation below (C2, finite for J <= 0)."""
     Jc = jnp.maximum(J, jmin)
@@ -67,7 +83,7 @@ def _safe_log(J, jmin=J_MIN):
 def neo_hookean(F, mu, lam):
     d = F.shape[-1]
     Ic = jnp.sum(F * F)
-    logJ = _safe_log(jnp.linalg.det(F))
+    logJ = _safe_log(det(F))
     return 0.5 * mu * (Ic - d) - mu * logJ + 0.5 * lam * logJ ** 2
 
 
@@ -76,7 +92,7 @@ def stable_neo_hookean(F, mu, lam):
     ms, ls = snh_lame(mu, lam, d)
     alpha = 1.0 + d / (d + 1.0) * ms / ls
     Ic = jnp.sum(F * F)
-    J = jnp.linalg.det(F)
+    J = det(F)
     rest = 0.5 * ls * (1.0 - alpha) ** 2 - 0.5 * ms * jnp.log(d + 1.0)
     return 0.5 * ms * (Ic - d) + 0.5 * ls * (J - alpha) ** 2 - 0.5 * ms * jnp.log1p(Ic) - rest
 

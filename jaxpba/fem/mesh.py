@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Optional
 
 import jax.numpy as jnp
 import numpy as np
@@ -24,7 +25,46 @@ import numpy as np
 from .. import struct, validate
 from . import kinematics
 
-__all__ = ["Mesh", "rectangle", "box", "beam", "read_mesh", "from_meshio"]
+__all__ = ["Mesh", "Pattern", "stiffness_pattern", "rectangle", "box", "beam", "read_mesh", "from_meshio"]
+
+
+@struct.dataclass
+class Pattern:
+    """Vertex-block sparsity of a mesh's stiffness (host-built once, static shapes).
+
+    Attributes:
+      nbr: (N, k) int32: ``nbr[i, p]`` is the p-th vertex coupled to vertex i by an
+        element (``nbr[i, 0] = i``; rows with fewer than k neighbours repeat i, with a
+        zero block). k is the largest vertex degree plus one (15 for :func:`box`).
+      slot: (E (d+1)^2,) int32: where the (a, b) block of element e goes in the
+        (N k)-row block array, ``elements[e, a] * k + p`` with ``nbr[elements[e, a], p]
+        = elements[e, b]`` (row-major in (e, a, b)).
+    """
+
+    nbr: jnp.ndarray
+    slot: jnp.ndarray
+
+
+def stiffness_pattern(elements, num_vertices: int) -> Pattern:
+    """The :class:`Pattern` of (E, d+1) integer elements on N vertices (numpy, host side)."""
+    T = np.asarray(elements, np.int64)
+    E, m = T.shape
+    N = int(num_vertices)
+    rows = np.repeat(T, m, axis=1).ravel()
+    cols = np.tile(T, (1, m)).ravel()
+    # order within a row: the vertex itself first, then its neighbours by index
+    key = rows * (N + 1) + np.where(cols == rows, 0, cols + 1)
+    uk, inv = np.unique(key, return_inverse=True)
+    ur = uk // (N + 1)
+    start = np.searchsorted(ur, np.arange(N))
+    pos = np.arange(uk.size) - start[ur]
+    k = int(pos.max()) + 1
+    c = uk % (N + 1)
+    ucol = np.where(c == 0, ur, c - 1)
+    nbr = np.tile(np.arange(N)[:, None], (1, k))
+    nbr[ur, pos] = ucol
+    slot = (ur * k + pos)[inv.ravel()]
+    return Pattern(nbr=jnp.asarray(nbr, jnp.int32), slot=jnp.asarray(slot, jnp.int32))
 
 
 @struct.dataclass
@@ -38,6 +78,9 @@ class Mesh:
     elements: jnp.ndarray   # (E, d+1) int32 vertex indices
     Dm_inv: jnp.ndarray     # (E, d, d) inverse rest shape matrices [1/m]
     volume: jnp.ndarray     # (E,) rest volumes [m^d]
+    #: vertex-block sparsity of the stiffness (:class:`Pattern`; built by ``create``),
+    #: used by the implicit solvers' assembled matvec; None: element-wise products
+    pattern: Optional[Pattern] = None
 
     @property
     def dim(self) -> int:
@@ -109,7 +152,8 @@ class Mesh:
         Dm = kinematics.shape_matrices(Xj, Tj)
         Dm_inv = jnp.linalg.inv(Dm)
         vol = jnp.abs(jnp.linalg.det(Dm)) / math.factorial(d)
-        return cls(rest=Xj, elements=Tj, Dm_inv=Dm_inv, volume=vol)
+        pattern = stiffness_pattern(T, Xj.shape[0])
+        return cls(rest=Xj, elements=Tj, Dm_inv=Dm_inv, volume=vol, pattern=pattern)
 
     def embed(self, x3=None, z: float = 0.0) -> jnp.ndarray:
         """(N, 3) scene positions of the rest vertices (2D meshes placed at height ``z``)."""

@@ -11,6 +11,8 @@ generic ``eigh`` version), so every ``K_e`` -- and K -- is positive semidefinite
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,14 +48,38 @@ class Stiffness:
     g: jnp.ndarray
     elements: jnp.ndarray
     num_vertices: int = struct.static_field()
+    #: optional assembled form (:meth:`assembled`): (N, k) neighbours of each vertex
+    #: (``nbr[:, 0]`` the vertex itself) and the (N, d, k d) vertex blocks of K
+    #: (``B[i, :, p d : (p + 1) d]`` couples vertex i to vertex ``nbr[i, p]``)
+    nbr: Optional[jnp.ndarray] = None
+    B: Optional[jnp.ndarray] = None
 
     @property
     def dim(self) -> int:
         return int(self.g.shape[-1])
 
+    def assembled(self, pattern) -> "Stiffness":
+        """The same K with its vertex blocks summed once into the mesh's
+        :class:`~jaxpba.fem.mesh.Pattern` (None: unchanged), so that :meth:`matvec` is one
+        gather and one multiply-add over vertex neighbours (no per-element work, no
+        scatter): what a CG loop wants when it applies one K many times."""
+        if pattern is None:
+            return self
+        d = self.dim
+        N, k = pattern.nbr.shape
+        H4 = self.H.reshape(-1, d, d, d, d)
+        T = jnp.einsum("eijkl,ebl->eijkb", H4, self.g)
+        Ke = jnp.einsum("eaj,eijkb->eabik", self.g, T).reshape(-1, d * d)     # (E (d+1)^2, d d)
+        B = jnp.zeros((N * k, d * d), Ke.dtype).at[pattern.slot].add(Ke)
+        B = jnp.transpose(B.reshape(N, k, d, d), (0, 2, 1, 3)).reshape(N, d, k * d)
+        return self.replace(nbr=pattern.nbr, B=B)
+
     def matvec(self, dx):
         """``K dx`` for (N, d) dx -> (N, d) [N]."""
         d = self.dim
+        if self.B is not None:
+            N, k = self.nbr.shape
+            return jnp.sum(self.B * dx[self.nbr].reshape(N, 1, k * d), axis=-1)
         dxe = dx[self.elements]                                   # (E, d+1, d)
         dF = jnp.einsum("eai,eaj->eij", dxe, self.g).reshape(-1, d * d)
         dP = jnp.einsum("emn,en->em", self.H, dF).reshape(-1, d, d)
@@ -63,6 +89,8 @@ class Stiffness:
     def diagonal(self):
         """(N, d) diagonal of K (for a Jacobi preconditioner)."""
         d = self.dim
+        if self.B is not None:
+            return jnp.diagonal(self.B[:, :, :d], axis1=1, axis2=2)
         H4 = self.H.reshape(-1, d, d, d, d)
         Hd = jnp.diagonal(H4, axis1=1, axis2=3)                   # (E, j, l, i)
         de = jnp.einsum("eaj,ejli,eal->eai", self.g, Hd, self.g)
@@ -71,6 +99,8 @@ class Stiffness:
     def block_diagonal(self):
         """(N, d, d) vertex blocks of K (for a block-Jacobi preconditioner)."""
         d = self.dim
+        if self.B is not None:
+            return self.B[:, :, :d]
         H4 = self.H.reshape(-1, d, d, d, d)
         be = jnp.einsum("eaj,eijkl,eal->eaik", self.g, H4, self.g).reshape(self.g.shape[0], d + 1, d * d)
         return kinematics.scatter_add(be, self.elements, self.num_vertices).reshape(-1, d, d)
