@@ -39,6 +39,7 @@ from ..geometry import Plane, Sphere, is_shape
 from ..springs import safe_norm
 from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics, point_velocities
+from .vec3 import cross
 
 __all__ = ["Plane", "Sphere", "SphereCollider", "ImpulseContact", "PenaltyContact", "contact_points",
            "check_colliders", "restitution_damping_ratio"]
@@ -93,13 +94,13 @@ def _tangents(n):
     right-handed frame (shared by the impulse and body contact solvers)."""
     a = jnp.where(jnp.abs(n[..., :1]) < 0.9, jnp.asarray([1.0, 0.0, 0.0], n.dtype),
                   jnp.asarray([0.0, 1.0, 0.0], n.dtype))
-    t1 = jnp.cross(n, a)
+    t1 = cross(n, a)
     t1 = t1 / jnp.sqrt(jnp.sum(t1 * t1, axis=-1, keepdims=True))
-    return t1, jnp.cross(n, t1)
+    return t1, cross(n, t1)
 
 
 def _eff_mass(minv, Iinv, r, d):
-    rd = jnp.cross(r, d)
+    rd = cross(r, d)
     return minv + jnp.einsum("ni,ij,nj->n", rd, Iinv, rd)
 
 
@@ -107,56 +108,59 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
-    (dv, dw) of the split impulse (penetrating points only)."""
+    (dv, dw) of the split impulse (penetrating points only).
+
+    Everything that does not change during the sweeps (tangent frames, effective masses,
+    targets, the angular responses I^-1 (r x d)) is computed once; a sweep is a
+    ``lax.scan`` over the points in order (Gauss-Seidel; not unrolled: compile time flat
+    in N) that reads each point's row and returns its accumulated impulses, so neither
+    direction of differentiation indexes into arrays.
+    """
     t1, t2 = _tangents(n)
+    T = jnp.stack([t1, t2], -2)                          # (N, 2, 3) tangent frame
     kn = 1.0 / _eff_mass(minv, Iinv, r, n)
-    k1 = 1.0 / _eff_mass(minv, Iinv, r, t1)
-    k2 = 1.0 / _eff_mass(minv, Iinv, r, t2)
-    vn0 = jnp.sum(n * (v + jnp.cross(w, r)), axis=-1)
+    kt = 1.0 / jnp.stack([_eff_mass(minv, Iinv, r, t1), _eff_mass(minv, Iinv, r, t2)], -1)    # (N, 2)
+    vn0 = jnp.sum(n * (v + cross(w, r)), axis=-1)
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
-    N = gap.shape[0]
+    active = mask > 0
+    push_active = active & (gap < -slop)
+    Irn = jnp.einsum("ij,nj->ni", Iinv, cross(r, n))                    # (N, 3)
+    IrT = jnp.einsum("ij,nkj->nki", Iinv, cross(r[:, None, :], T))      # (N, 2, 3)
+    rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
 
-    def point(v, w, ln_k, lt_k, k):
-        rk, nk = r[k], n[k]
-        vc = v + jnp.cross(w, rk)
-        lnew = jnp.where(mask[k] > 0, jnp.maximum(ln_k + kn[k] * (target[k] - vc @ nk), 0.0), 0.0)
+    def point(c, row):
+        v, w, dv, dw = c
+        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, ln_k, lt_k, lp_k = row
+        vc = v + cross(w, rk)
+        lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - vc @ nk), 0.0), 0.0)
         d = lnew - ln_k
         v = v + minv * d * nk
-        w = w + Iinv @ jnp.cross(rk, nk) * d
-        vc = v + jnp.cross(w, rk)
-        lt_new = lt_k - jnp.stack([k1[k] * (vc @ t1[k]), k2[k] * (vc @ t2[k])])
+        w = w + Irn_k * d
+        vc = v + cross(w, rk)
+        lt_new = lt_k - ktk * (Tk @ vc)
         mag = safe_norm(lt_new)
         lim = mu * lnew
         lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
         dlt = lt_new - lt_k
-        imp = dlt[0] * t1[k] + dlt[1] * t2[k]
-        v = v + minv * imp
-        w = w + Iinv @ jnp.cross(rk, imp)
-        return v, w, lnew, lt_new
+        v = v + minv * (dlt @ Tk)
+        w = w + dlt @ IrT_k
+        vc = dv + cross(dw, rk)                         # split impulse (position pass)
+        lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - vc @ nk), 0.0), 0.0)
+        dp = lp - lp_k
+        return (v, w, dv + minv * dp * nk, dw + Irn_k * dp), (lnew, lt_new, lp)
 
-    def push(dv, dw, lp_k, k):
-        rk, nk = r[k], n[k]
-        vc = dv + jnp.cross(dw, rk)
-        lnew = jnp.where((mask[k] > 0) & (gap[k] < -slop), jnp.maximum(lp_k + kn[k] * (push_target[k] - vc @ nk), 0.0),
-                         0.0)
-        d = lnew - lp_k
-        return dv + minv * d * nk, dw + Iinv @ jnp.cross(rk, nk) * d, lnew
+    def sweep(carry, _):
+        c, acc = carry
+        c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + acc)
+        return (c, acc), None
 
-    def one_point(k, carry):
-        v, w, ln, lt, dv, dw, lp = carry
-        v, w, ln_k, lt_k = point(v, w, ln[k], lt[k], k)
-        dv, dw, lp_k = push(dv, dw, lp[k], k)
-        return v, w, ln.at[k].set(ln_k), lt.at[k].set(lt_k), dv, dw, lp.at[k].set(lp_k)
-
-    def sweep(_, carry):            # Gauss-Seidel over the points, in order (a loop, not
-        return jax.lax.fori_loop(0, N, one_point, carry)   # unrolled: compile time flat in N)
-
+    N = gap.shape[0]
     z3 = jnp.zeros(3, gap.dtype)
-    carry = (v, w, jnp.zeros((N,), gap.dtype), jnp.zeros((N, 2), gap.dtype), z3, z3, jnp.zeros((N,), gap.dtype))
-    v, w, _, _, dv, dw, _ = jax.lax.fori_loop(0, iters, sweep, carry)
+    acc = (jnp.zeros((N,), gap.dtype), jnp.zeros((N, 2), gap.dtype), jnp.zeros((N,), gap.dtype))
+    ((v, w, dv, dw), _), _ = jax.lax.scan(sweep, ((v, w, z3, z3), acc), None, length=iters)
     return v, w, dv, dw
 
 
@@ -222,9 +226,10 @@ class ImpulseContact(MaterialFields):
         w = jnp.einsum("bij,bj->bi", kin.inv_inertia, L)
         dtype = P.dtype
         args = self.material.values(dtype)
-        solve = lambda v_, w_, mi, Ii, r_, n_, g_, m_: _solve_one(
-            v_, w_, mi, Ii, r_, n_, g_, m_, dt, *args, self.iterations)
-        v, w, dv, dw = jax.vmap(solve)(v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask)
+        dt = jnp.asarray(dt, dtype)
+        solve = lambda *a: _solve_one(*a, self.iterations)
+        v, w, dv, dw = jax.vmap(solve, in_axes=(0,) * 8 + (None,) * 7)(
+            v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask, dt, *args)
         I_w = kin.R @ scene.inertia @ jnp.swapaxes(kin.R, -1, -2)
         return v * scene.mass[:, None], jnp.einsum("bij,bj->bi", I_w, w), (dv, dw)
 
@@ -292,4 +297,4 @@ class PenaltyContact:
         ft = -jnp.asarray(self.friction, dt) * fs[..., None] * vt / jnp.sqrt(
             jnp.sum(vt * vt, -1, keepdims=True) + jnp.asarray(self.slip, dt) ** 2)
         fp = (fn[..., None] * n + ft) * mask[..., None]
-        return jnp.sum(fp, axis=1), jnp.sum(jnp.cross(r, fp), axis=1)
+        return jnp.sum(fp, axis=1), jnp.sum(cross(r, fp), axis=1)

@@ -3,11 +3,17 @@
 All functions broadcast over leading axes: ``q`` has shape (..., 4), rotation vectors
 and points (..., 3). Rotation vectors are in radians (axis times angle). Every map is
 written so that value and gradient stay finite at the identity (zero rotation), where
-``jnp.linalg.norm`` would give a NaN gradient.
+``jnp.linalg.norm`` would give a NaN gradient. ``multiply``, ``rotate`` and ``to_matrix``
+carry matrix-form derivative rules (their Jacobians times the tangents, see
+:mod:`jaxpba.rigid.vec3`): the values are those of the formulas, the reverse-mode
+programs much smaller.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+
+from .vec3 import mv, skew
 
 __all__ = [
     "identity", "multiply", "conjugate", "normalize", "to_matrix", "rotate",
@@ -22,6 +28,7 @@ def identity(shape=(), dtype=None) -> jnp.ndarray:
     return jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype=dtype), tuple(shape) + (4,))
 
 
+@jax.custom_jvp
 def multiply(a, b) -> jnp.ndarray:
     """Hamilton product ``a * b`` (rotate by ``b`` first, then by ``a``). (...,4)."""
     aw, av = a[..., :1], a[..., 1:]
@@ -29,6 +36,29 @@ def multiply(a, b) -> jnp.ndarray:
     w = aw * bw - jnp.sum(av * bv, axis=-1, keepdims=True)
     v = aw * bv + bw * av + jnp.cross(av, bv)
     return jnp.concatenate([w, v], axis=-1)
+
+
+def _left(a):
+    """(..., 4, 4) matrix of q -> a * q."""
+    w, x, y, z = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    return jnp.stack([jnp.stack([w, -x, -y, -z], -1), jnp.stack([x, w, -z, y], -1),
+                      jnp.stack([y, z, w, -x], -1), jnp.stack([z, -y, x, w], -1)], -2)
+
+
+def _right(b):
+    """(..., 4, 4) matrix of q -> q * b."""
+    w, x, y, z = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return jnp.stack([jnp.stack([w, -x, -y, -z], -1), jnp.stack([x, w, z, -y], -1),
+                      jnp.stack([y, -z, w, x], -1), jnp.stack([z, y, -x, w], -1)], -2)
+
+
+@multiply.defjvp
+def _multiply_jvp(primals, tangents):
+    a, b = primals
+    da, db = tangents
+    shape = jnp.broadcast_shapes(a.shape, b.shape)
+    a, b, da, db = (jnp.broadcast_to(u, shape) for u in (a, b, da, db))
+    return multiply(a, b), mv(_left(a), db) + mv(_right(b), da)
 
 
 def conjugate(q) -> jnp.ndarray:
@@ -41,6 +71,7 @@ def normalize(q) -> jnp.ndarray:
     return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
 
 
+@jax.custom_jvp
 def to_matrix(q) -> jnp.ndarray:
     """Rotation matrix R (..., 3, 3) of a unit quaternion (..., 4)."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
@@ -57,11 +88,42 @@ def to_matrix(q) -> jnp.ndarray:
     return jnp.stack(rows, axis=-2)
 
 
+@to_matrix.defjvp
+def _to_matrix_jvp(primals, tangents):
+    (q,), (dq,) = primals, tangents
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    o = jnp.zeros_like(w)
+    g = lambda *c: jnp.stack(c, -1)
+    J = jnp.stack([jnp.stack([g(o, o, -4 * y, -4 * z), g(-2 * z, 2 * y, 2 * x, -2 * w), g(2 * y, 2 * z, 2 * w, 2 * x)], -2),
+                   jnp.stack([g(2 * z, 2 * y, 2 * x, 2 * w), g(o, -4 * x, o, -4 * z), g(-2 * x, -2 * w, 2 * z, 2 * y)], -2),
+                   jnp.stack([g(-2 * y, 2 * z, -2 * w, 2 * x), g(2 * x, 2 * w, 2 * z, 2 * y), g(o, -4 * x, -4 * y, o)], -2)],
+                  -3)                                      # (..., 3, 3, 4): dR_ij / dq_k
+    return to_matrix(q), jnp.einsum("...ijk,...k->...ij", J, dq)
+
+
+@jax.custom_jvp
 def rotate(q, v) -> jnp.ndarray:
     """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4): R v."""
     u, w = q[..., 1:], q[..., :1]
     t = 2.0 * jnp.cross(u, v)
     return v + w * t + jnp.cross(u, t)
+
+
+@rotate.defjvp
+def _rotate_jvp(primals, tangents):
+    q, v = primals
+    dq, dv = tangents
+    batch = jnp.broadcast_shapes(q.shape[:-1], v.shape[:-1])
+    q, dq = (jnp.broadcast_to(a, batch + (4,)) for a in (q, dq))
+    v, dv = (jnp.broadcast_to(a, batch + (3,)) for a in (v, dv))
+    u, w = q[..., 1:], q[..., :1]
+    t = 2.0 * jnp.cross(u, v)
+    su, sv = skew(u), skew(v)
+    eye = jnp.eye(3, dtype=v.dtype)
+    Jv = eye + 2.0 * w[..., None] * su + 2.0 * (su @ su)          # d out / d v
+    Ju = -2.0 * w[..., None] * sv - skew(t) - 2.0 * (su @ sv)     # d out / d u
+    Jq = jnp.concatenate([t[..., None], Ju], -1)                  # (..., 3, 4)
+    return v + w * t + jnp.cross(u, t), mv(Jv, dv) + mv(Jq, dq)
 
 
 def _half_angle_terms(w):

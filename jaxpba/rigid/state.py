@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from .. import struct
 from . import quat
+from .vec3 import cross, inv3
 
 __all__ = ["RigidState", "Kinematics", "kinematics", "world_points", "point_velocities", "inv3"]
 
@@ -57,12 +58,4 @@ def world_points(state: RigidState, r0) -> jnp.ndarray:
 
 def point_velocities(kin: Kinematics, r) -> jnp.ndarray:
     """Velocities v + omega x r of points with world lever arms r = R r0 (B, K, 3)."""
-    return kin.v[:, None, :] + jnp.cross(kin.omega[:, None, :], r)
-
-
-def inv3(A) -> jnp.ndarray:
-    """Inverse of 3 x 3 matrices (..., 3, 3) by cofactors (cheaper than LAPACK on CPU)."""
-    a0, a1, a2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
-    rows = jnp.stack([jnp.cross(a1, a2), jnp.cross(a2, a0), jnp.cross(a0, a1)], axis=-2)
-    det = jnp.sum(a0 * rows[..., 0, :], axis=-1)
-    return rows / det[..., None, None]
+    return kin.v[:, None, :] + cross(kin.omega[:, None, :], r)

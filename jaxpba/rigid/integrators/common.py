@@ -5,22 +5,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .. import quat
+from ..vec3 import mv, skew
 from ..state import RigidState
 
 __all__ = ["mv", "skew", "kick", "next_cache", "derivative", "advance_by"]
-
-
-def mv(A, x):
-    """Batched matrix-vector product (B, 3, 3) x (B, 3) -> (B, 3)."""
-    return jnp.einsum("bij,bj->bi", A, x)
-
-
-def skew(w):
-    """Cross-product matrices [w] (..., 3, 3) of vectors w (..., 3)."""
-    z = jnp.zeros_like(w[..., 0])
-    return jnp.stack([jnp.stack([z, -w[..., 2], w[..., 1]], -1),
-                      jnp.stack([w[..., 2], z, -w[..., 0]], -1),
-                      jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
 def kick(scene, state, dt, kin):

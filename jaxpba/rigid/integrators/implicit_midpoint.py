@@ -15,17 +15,22 @@ but not always beyond: at h |omega| = 5 it failed for 6% of random spin axes eve
 50 iterations (the single fixed-count solve used before lost 15-22% of the kinetic
 energy there). So a body whose dt |omega| exceeds
 ``max_angle`` takes ``ceil(dt |omega| / max_angle)`` midpoint sub-steps of h = dt / n
-(at most ``max_substeps``; a ``fori_loop`` of static length whose unused sub-steps are
-skipped by ``lax.cond``). The composition is still an energy- and momentum-conserving
+(at most ``max_substeps``; a ``while_loop`` that runs only the sub-steps a body needs).
+The composition is still an energy- and momentum-conserving
 implicit midpoint method. **Limit:** beyond dt |omega| = max_angle * max_substeps (8 rad
 by default) the sub-steps are longer than max_angle and the Newton solve may stop
 unconverged, which then shows as an energy error; raise ``max_substeps`` for such spins.
 Derivatives use the implicit function theorem at the solution (a ``custom_jvp``, no
-differentiation through the Newton loop).
+differentiation through the Newton loop), and the whole sub-stepped rotation of a body
+is linearised in forward mode: its 4 x 13 Jacobian (w.r.t. L_b, I0^-1, dt) is computed
+at the primal point (:func:`jaxpba.rigid.vec3.forward_jacobian`), so reverse mode
+transposes one small matrix product instead of the sub-step and Newton loops (issue 12:
+the backward program of a contact rollout had grown by a loop of conds per step).
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 from functools import partial
 
 import jax
@@ -33,7 +38,8 @@ import jax.numpy as jnp
 
 from ...integrators import Integrator, register
 from .. import quat
-from ..state import RigidState, inv3
+from ..state import RigidState
+from ..vec3 import forward_jacobian, inv3
 from .common import kick, mv, next_cache, skew
 
 __all__ = ["ImplicitMidpoint", "implicit_midpoint_step", "free_rotation_midpoint", "NEWTON_ITERATIONS"]
@@ -136,35 +142,42 @@ def free_rotation_midpoint(inertia, inv_inertia, Lb, dt, iterations: int = NEWTO
     return mv(inv_inertia, 0.5 * (Lb + Y))
 
 
+def _rotation_one(inv_i, Lb, dt, iterations, tol, nmax, max_angle):
+    """dq (4,) of one body (I0^-1 (3, 3), Lb (3,)): ``n`` midpoint sub-steps of dt / n."""
+    wn = jnp.sqrt(jnp.sum(mv(inv_i, Lb) ** 2, -1))
+    n = jnp.clip(jnp.ceil(jax.lax.stop_gradient(dt * wn) / max_angle), 1, nmax)
+    h = dt / n
+
+    # differentiated in forward mode only (see _rotation): the plain component formulas
+    # of rotate / multiply have the cheaper forward-mode rules
+    rotate, multiply = quat.rotate.fun, quat.multiply.fun
+
+    def sub(c):
+        k, Lb_, dq = c
+        Y = _midpoint_momentum(inv_i, Lb_, h, iterations, tol)
+        r = quat.cayley(h * mv(inv_i, 0.5 * (Lb_ + Y)))
+        return k + 1, rotate(quat.conjugate(r), Lb_), multiply(dq, r)
+
+    c0 = (jnp.asarray(0, jnp.int32), Lb, quat.identity((), Lb.dtype))
+    return jax.lax.while_loop(lambda c: c[0] < n.astype(jnp.int32), sub, c0)[2]
+
+
+@functools.lru_cache(maxsize=None)
+def _rotation(iterations: int, tol: float, nmax: int, max_angle: float):
+    """Per-body :func:`_rotation_one` for static solver settings, vmapped over bodies and
+    differentiated by forward mode (:func:`~jaxpba.rigid.vec3.forward_jacobian`): the
+    sub-step loop is a ``while_loop`` that runs only the sub-steps needed, and reverse
+    mode transposes one 4 x 13 Jacobian per body instead of the loop."""
+    one = forward_jacobian(lambda A, L, h: _rotation_one(A, L, h, iterations, tol, nmax, max_angle))
+    return jax.vmap(one, in_axes=(0, 0, None))
+
+
 def free_rotation(scene, Lb, dt, integ: ImplicitMidpoint):
     """Body-frame rotation increment dq (B, 4) of the torque-free motion over dt, by
     ``ceil(dt |omega| / max_angle)`` (clipped to [1, max_substeps]) midpoint sub-steps."""
     dtype = Lb.dtype
-    inv_i = scene.inv_inertia_body
-    tol = _tol(integ, dtype)
-    iters = int(integ.newton_iters)
-    nmax = int(integ.max_substeps)
-    dt = jnp.asarray(dt, dtype)
-    wn = jnp.sqrt(jnp.sum(mv(inv_i, Lb) ** 2, -1))
-    n = jnp.clip(jnp.ceil(jax.lax.stop_gradient(dt * wn) / integ.max_angle), 1, nmax)
-    h = dt / n
-    one = quat.identity(Lb.shape[:-1], dtype)
-
-    def sub(Lb_, dq, active):
-        Y = _midpoint_momentum(inv_i, Lb_, h, iters, tol)
-        r = quat.cayley(h[:, None] * mv(inv_i, 0.5 * (Lb_ + Y)))
-        r = jnp.where(active[:, None], r, one)
-        return quat.rotate(quat.conjugate(r), Lb_), quat.multiply(dq, r)
-
-    Lb1, dq = sub(Lb, one, jnp.ones(Lb.shape[:-1], bool))
-    if nmax == 1:
-        return dq
-
-    def loop(i, c):
-        return jax.lax.cond(i < jnp.max(n), lambda c: sub(c[0], c[1], i < n), lambda c: c, c)
-
-    _, dq = jax.lax.fori_loop(1, nmax, loop, (Lb1, dq))
-    return dq
+    solve = _rotation(int(integ.newton_iters), _tol(integ, dtype), int(integ.max_substeps), float(integ.max_angle))
+    return solve(scene.inv_inertia_body, Lb, jnp.asarray(dt, dtype))
 
 
 def implicit_midpoint_step(scene, state, dt, integ=None):

@@ -1,0 +1,105 @@
+"""Small 3-vector and 3 x 3 helpers of the rigid steppers, with matrix-form derivatives.
+
+Each function broadcasts over leading axes ((..., 3) vectors, (..., 3, 3) matrices) and
+computes its value exactly as the plain formula does; what differs is the derivative
+rule (a ``jax.custom_jvp``): the tangent is a product of a matrix built from the primal
+values with the input tangent (``cross(a, b)``: ``[a] db - [b] da``), so that reverse
+mode transposes it into another small product. JAX's own rule for component formulas
+(``jnp.cross``, a ``stack`` of slices) transposes every slice into a zero-padded copy
+and adds them up; in the rigid step, differentiated through 750 checkpointed steps,
+those pads were most of the XLA program (issue 12: compile time of the one-box throw).
+Forward mode works as before (the rules are ordinary JVPs).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
+
+__all__ = ["cross", "skew", "mv", "inv3", "forward_jacobian"]
+
+
+def mv(A, x):
+    """Matrix-vector products (..., m, n) x (..., n) -> (..., m) (leading axes broadcast)."""
+    return jnp.einsum("...ij,...j->...i", A, x)
+
+
+def skew(w):
+    """Cross-product matrices [w] (..., 3, 3) of vectors w (..., 3): [w] b = w x b."""
+    z = jnp.zeros_like(w[..., 0])
+    return jnp.stack([jnp.stack([z, -w[..., 2], w[..., 1]], -1),
+                      jnp.stack([w[..., 2], z, -w[..., 0]], -1),
+                      jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+@jax.custom_jvp
+def cross(a, b):
+    """Cross products a x b (..., 3) (leading axes broadcast); the value of ``jnp.cross``."""
+    return jnp.cross(a, b)
+
+
+@cross.defjvp
+def _cross_jvp(primals, tangents):
+    a, b = primals
+    da, db = tangents
+    return cross(a, b), mv(skew(a), db) - mv(skew(b), da)
+
+
+@jax.custom_jvp
+def inv3(A):
+    """Inverse of 3 x 3 matrices (..., 3, 3) by cofactors (cheaper than LAPACK on CPU);
+    derivative d(A^-1) = -A^-1 dA A^-1."""
+    a0, a1, a2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+    rows = jnp.stack([jnp.cross(a1, a2), jnp.cross(a2, a0), jnp.cross(a0, a1)], axis=-2)
+    det = jnp.sum(a0 * rows[..., 0, :], axis=-1)
+    return rows / det[..., None, None]
+
+
+@inv3.defjvp
+def _inv3_jvp(primals, tangents):
+    (A,), (dA,) = primals, tangents
+    Ai = inv3(A)
+    return Ai, -(Ai @ dA @ Ai)
+
+
+def forward_jacobian(fun):
+    """``fun`` (positional array arguments -> pytree of arrays) with a derivative rule
+    that linearises it by forward mode: at the primal point, the Jacobian J with respect
+    to the arguments whose tangents are not (symbolically) zero is computed with one
+    vectorised JVP per input component, and the output tangent is J dx.
+
+    For small, loop-heavy kernels (the impulse solver's Gauss-Seidel sweeps, the
+    sub-stepped midpoint rotation): reverse mode then transposes one small
+    matrix-vector product instead of the loops, so the backward program holds no loop
+    of its own and stores no per-iteration residuals. The value and the derivative are
+    those of ``fun`` (the derivative to round-off). ``fun`` must be free of batch axes
+    (``jax.vmap`` the result); its loops may be ``while_loop`` (forward mode only).
+    """
+    f = jax.custom_jvp(fun)
+
+    def rule(primals, tangents):
+        live = [i for i, t in enumerate(tangents) if not isinstance(t, SymbolicZero)]
+        if not live:
+            out = fun(*primals)
+            return out, jax.tree_util.tree_map(jnp.zeros_like, out)
+        xs = [jnp.asarray(primals[i]) for i in live]
+        sizes = [x.size for x in xs]
+        dtype = jnp.result_type(*xs)
+        flat = jnp.concatenate([x.reshape(-1).astype(dtype) for x in xs])
+
+        def g(z):
+            args = list(primals)
+            off = 0
+            for i, x, s in zip(live, xs, sizes):
+                args[i] = z[off:off + s].reshape(x.shape).astype(x.dtype)
+                off += s
+            return fun(*args)
+
+        basis = jnp.eye(flat.size, dtype=dtype)
+        out, jac = jax.vmap(lambda e: jax.jvp(g, (flat,), (e,)), out_axes=(None, -1))(basis)
+        dx = jnp.concatenate([jnp.asarray(tangents[i]).reshape(-1).astype(dtype) for i in live])
+        tan = jax.tree_util.tree_map(lambda J: (J @ dx.astype(J.dtype)), jac)
+        return out, tan
+
+    f.defjvp(rule, symbolic_zeros=True)
+    return f
