@@ -113,8 +113,11 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     Everything that does not change during the sweeps (tangent frames, effective masses,
     targets, the angular responses I^-1 (r x d)) is computed once; a sweep is a
     ``lax.scan`` over the points in order (Gauss-Seidel; not unrolled: compile time flat
-    in N) that reads each point's row and returns its accumulated impulses, so neither
-    direction of differentiation indexes into arrays.
+    in N) that reads each point's row and returns its accumulated impulses (normal,
+    2 friction, split; packed (N, 4)), so neither direction of differentiation indexes
+    into arrays. The point update is checkpointed and its carry packed (v, w, dv, dw as
+    one (4, 3) array): reverse mode then stacks one residual per point, not one per
+    intermediate (issue 12: each stacked residual was a kernel of its own).
     """
     t1, t2 = _tangents(n)
     T = jnp.stack([t1, t2], -2)                          # (N, 2, 3) tangent frame
@@ -132,8 +135,9 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
 
     def point(c, row):
-        v, w, dv, dw = c
-        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, ln_k, lt_k, lp_k = row
+        v, w, dv, dw = c[0], c[1], c[2], c[3]
+        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
+        ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - vc @ nk), 0.0), 0.0)
         d = lnew - ln_k
@@ -150,17 +154,18 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - vc @ nk), 0.0), 0.0)
         dp = lp - lp_k
-        return (v, w, dv + minv * dp * nk, dw + Irn_k * dp), (lnew, lt_new, lp)
+        c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
+        return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
 
     def sweep(carry, _):
         c, acc = carry
-        c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + acc)
+        c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + (acc,))
         return (c, acc), None
 
     N = gap.shape[0]
-    z3 = jnp.zeros(3, gap.dtype)
-    acc = (jnp.zeros((N,), gap.dtype), jnp.zeros((N, 2), gap.dtype), jnp.zeros((N,), gap.dtype))
-    ((v, w, dv, dw), _), _ = jax.lax.scan(sweep, ((v, w, z3, z3), acc), None, length=iters)
+    c0 = jnp.stack([v, w, jnp.zeros(3, gap.dtype), jnp.zeros(3, gap.dtype)])
+    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, 4), gap.dtype)), None, length=iters)
+    v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
 
