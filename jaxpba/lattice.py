@@ -11,12 +11,13 @@ from __future__ import annotations
 
 from typing import Sequence, Tuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import struct, validate
 from .effects import Effect, Linearization
-from .springs import spring_pair_diag, spring_pair_energy, spring_pair_forces, spring_pair_jvp
+from .springs import spring_law_fused, spring_pair_diag, spring_pair_energy, spring_pair_jvp
 
 __all__ = ["LatticeSprings", "STRUCTURAL", "SHEAR", "BENDING"]
 
@@ -32,6 +33,24 @@ def _slices(shape, off):
     p = (slice(0, nx - di), slice(max(0, -dj), ny - max(0, dj)))
     q = (slice(di, nx), slice(max(0, dj), ny - max(0, -dj)))
     return p, q
+
+
+def _take(a, sl):
+    """``a[sl]`` for a static 2-D slice ``sl`` of the (nx, ny, ...) array ``a``, as a
+    slice-shaped ``lax.gather`` (XLA compiles it to the same slice) rather than
+    ``lax.slice``: its transpose in reverse mode is then a slice-shaped scatter-add,
+    which XLA turns into an in-place add into the cotangent (as the forward's
+    :meth:`LatticeSprings._scatter`), where the transpose of ``lax.slice`` is a ``pad``
+    of the whole lattice per family, all fused into one slow loop (measured 0.7 ms a
+    step at 32 x 32, ten times the whole forward step)."""
+    # from scalar literals (as jnp's own slice scatters): an array constant would become
+    # an argument of the compiled program, and the gather a dynamic slice in every loop
+    starts = jnp.concatenate([jax.lax.full((1,), sl[0].start, jnp.int32), jax.lax.full((1,), sl[1].start, jnp.int32)])
+    sizes = (sl[0].stop - sl[0].start, sl[1].stop - sl[1].start) + a.shape[2:]
+    dnums = jax.lax.GatherDimensionNumbers(offset_dims=tuple(range(a.ndim)), collapsed_slice_dims=(),
+                                           start_index_map=(0, 1))
+    return jax.lax.gather(a, starts, dnums, sizes, indices_are_sorted=True, unique_indices=True,
+                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 def _pads(shape, off):
@@ -184,8 +203,8 @@ class LatticeSprings(Effect):
         fams = []
         for k, off in enumerate(self.offsets):
             p, q = _slices(self.shape, off)
-            dv = V[q] - V[p] if self._damped(k) else None
-            fams.append(spring_pair_forces(X[q] - X[p], dv, self.ks[k], self._kd(k), self.rest[k]))
+            dv = _take(V, q) - _take(V, p) if self._damped(k) else None
+            fams.append(spring_law_fused(_take(X, q) - _take(X, p), dv, self.ks[k], self._kd(k), self.rest[k]))
         return self._scatter(fams, -1.0)
 
     def energy(self, x, ctx=None):

@@ -16,6 +16,7 @@ forces and gradients stay finite.
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import jax
@@ -25,7 +26,7 @@ import numpy as np
 from . import struct, validate
 from .effects import Effect, Linearization
 
-__all__ = ["safe_norm", "spring_law", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
+__all__ = ["safe_norm", "spring_law", "spring_law_fused", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
 
 
 def safe_norm(d, axis=-1, keepdims=False):
@@ -74,6 +75,143 @@ def spring_law(d, dv, ks, kd, rest, *, axis: int = -1):
 
 
 spring_pair_forces = spring_law
+
+
+def _dot3(a, b, axis=-1):
+    """(...) a . b over a vector axis of 3, as three products (an elementwise loop that
+    XLA fuses with its neighbours, where a reduction would end the fusion)."""
+    c = [jax.lax.index_in_dim(a, i, axis, keepdims=False) * jax.lax.index_in_dim(b, i, axis, keepdims=False)
+         for i in range(3)]
+    return c[0] + c[1] + c[2]
+
+
+def _tdot(a, t, axis=-1):
+    """(...) a . t for a tangent t: a reduction, whose transpose (a broadcast) fuses
+    into the backward's loops (the transpose of :func:`_dot3`'s component slices would
+    be three pads, each a separate loop)."""
+    return jnp.sum(a * t, axis=axis)
+
+
+def _law_terms(d, dv, ks, kd, rest, axis=-1):
+    """Per-spring scalars of the law written as ``f_p = beta d``.
+
+    With ``w = dv . d``, ``(k, c) = per_length(ks, kd, rest)`` and ``u = 1/l`` (0 at l = 0)::
+
+        beta = k (1 - r u) + c w u^2                     [N/m]
+        dbeta = A (d . dd) + B (dv . dd + d . ddv) + b_ks dks + b_kd dkd + b_r dr
+        A = k r u^3 - 2 c w u^4,  B = c u^2,  b_ks = kr (1 - r u),  b_kd = kr w u^2,
+        b_r = -(k + c w u^2) / r  (r > 0; -k u at r = 0),  kr = 1/r (1 at r = 0)
+
+    all 0 at l = 0 (the law's zero force there). Returns (beta, A, B, b_ks, b_kd, b_r)
+    (B, b_kd None when kd is None), each of the springs' shape (``d`` without ``axis``).
+    """
+    l2 = _dot3(d, d, axis)
+    pos = l2 > 0
+    u = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l2, 1.0)), 0.0)
+    rpos = rest > 0
+    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
+    k = ks * kr
+    ru = rest * u
+    u2 = u * u
+    beta = k * (1.0 - ru)
+    A = k * ru * u2
+    bks = jnp.where(pos, kr * (1.0 - ru), 0.0)
+    B = bkd = None
+    kw = k
+    if kd is not None:
+        c = kd * kr
+        wu2 = _dot3(dv, d, axis) * u2
+        beta = beta + c * wu2
+        A = A - 2.0 * c * wu2 * u2
+        B = c * u2
+        bkd = kr * wu2
+        kw = k + c * wu2
+    br = jnp.where(rpos, -kw * kr, -k * u)
+    beta = jnp.where(pos, beta, 0.0)
+    return beta, A, B, bks, bkd, jnp.where(pos, br, 0.0)
+
+
+def _is_zero_tangent(t):
+    return t is None or isinstance(t, jax.custom_derivatives.SymbolicZero)
+
+
+def _law_tangent(axis, d, dv, ks, kd, rest, td, tdv, tks, tkd, trest):
+    """(f, df): the law ``f = beta d`` and its tangent, linear in (td, tdv, tks, tkd, trest)
+    (any of which may be a SymbolicZero)."""
+    beta, A, B, bks, bkd, br = _law_terms(d, dv, ks, kd, rest, axis)
+    ex = lambda a: jnp.expand_dims(a, axis)
+    f = ex(beta) * d
+    db = None
+
+    def acc(db, term):
+        return term if db is None else db + term
+
+    if not _is_zero_tangent(td):
+        db = acc(db, A * _tdot(d, td, axis))
+        if B is not None:
+            db = acc(db, B * _tdot(dv, td, axis))
+    if B is not None and not _is_zero_tangent(tdv):
+        db = acc(db, B * _tdot(d, tdv, axis))
+    if not _is_zero_tangent(tks):
+        db = acc(db, bks * tks)
+    if bkd is not None and not _is_zero_tangent(tkd):
+        db = acc(db, bkd * tkd)
+    if not _is_zero_tangent(trest):
+        db = acc(db, br * trest)
+    df = None if _is_zero_tangent(td) else ex(beta) * td
+    if db is not None:
+        db = jnp.broadcast_to(db, beta.shape)
+        df = ex(db) * d if df is None else df + ex(db) * d
+    if df is None:
+        df = jnp.zeros_like(f)
+    return f, df
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _law_damped(axis, d, dv, ks, kd, rest):
+    return jnp.expand_dims(_law_terms(d, dv, ks, kd, rest, axis)[0], axis) * d
+
+
+def _law_damped_jvp(axis, primals, tangents):
+    return _law_tangent(axis, *primals, *tangents)
+
+
+_law_damped.defjvp(_law_damped_jvp, symbolic_zeros=True)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _law_undamped(axis, d, ks, rest):
+    return jnp.expand_dims(_law_terms(d, None, ks, None, rest, axis)[0], axis) * d
+
+
+def _law_undamped_jvp(axis, primals, tangents):
+    d, ks, rest = primals
+    td, tks, trest = tangents
+    return _law_tangent(axis, d, None, ks, None, rest, td, None, tks, None, trest)
+
+
+_law_undamped.defjvp(_law_undamped_jvp, symbolic_zeros=True)
+
+
+def spring_law_fused(d, dv, ks, kd, rest, *, axis: int = -1):
+    """:func:`spring_law` with a hand-written derivative rule.
+
+    The same force, written ``f_p = beta d`` (see :func:`_law_terms`), as a
+    ``jax.custom_jvp`` whose tangent, linear in the tangents of ``d``, ``dv``, ``ks``,
+    ``kd`` and ``rest``, is the spring's exact Jacobian: ``df = beta dd + dbeta d``. JAX
+    transposes it for reverse mode, where it costs one 3-vector dot per spring
+    (``s = d . g``) instead of the several selects and reductions of the plain formula's
+    autodiff; forward mode and higher derivatives keep working (the rule is itself
+    differentiable). At l = 0 the force and all derivatives are 0, as for
+    :func:`spring_law`. Shapes as :func:`spring_law` (``axis``: the vector axis of ``d``,
+    ``dv`` and the result; ks, kd, rest broadcast against ``d`` without it); kd None:
+    undamped (dv unused).
+    """
+    axis = axis % d.ndim
+    ks, rest = jnp.asarray(ks, d.dtype), jnp.asarray(rest, d.dtype)
+    if kd is None:
+        return _law_undamped(axis, d, ks, rest)
+    return _law_damped(axis, d, dv, ks, jnp.asarray(kd, d.dtype), rest)
 
 
 def spring_pair_energy(d, ks, rest):
@@ -196,7 +334,8 @@ class Springs(Effect):
 
     def force(self, x, v, t, ctx=None):
         i, j = self.i, self.j
-        fp = spring_law(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd, self.rest)
+        fp = spring_law_fused(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd,
+                              self.rest)
         return jnp.zeros_like(x).at[i].add(fp).at[j].add(-fp)
 
     def energy(self, x, ctx=None):

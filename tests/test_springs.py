@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxpba as jp
-from jaxpba.springs import spring_energy, spring_forces, spring_pair_forces, spring_pair_jvp
+from jaxpba.springs import spring_energy, spring_forces, spring_law, spring_pair_forces, spring_pair_jvp
 
 
 def _random_springs(seed=0, n=12, s=30):
@@ -197,3 +197,86 @@ def test_zero_drag_is_not_traced():
 
 
 POS3 = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1.0, 0.0]])
+
+
+def _law_cases(seed=4, s=7):
+    """float64 springs (s,): random, plus a zero-rest (anchor-like) spring and a
+    degenerate one with coincident endpoints (l = 0)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(s, 3))
+    dv = rng.normal(size=(s, 3))
+    ks, kd, rest = rng.uniform(1, 5, s), rng.uniform(0.1, 1, s), rng.uniform(0.5, 2.0, s)
+    rest[1] = 0.0
+    d[-1] = 0.0
+    return tuple(jnp.asarray(a) for a in (d, dv, ks, kd, rest))
+
+
+@pytest.mark.parametrize("damped", [True, False])
+def test_fused_spring_law_derivatives(damped):
+    """The custom-JVP law (forward and reverse mode, w.r.t. d, dv, ks, kd, rest) equals
+    the plain formula's autodiff and central finite differences; at l = 0 it is finite."""
+    from jaxpba.springs import spring_law_fused
+    prim = _law_cases()
+    if not damped:
+        prim = (prim[0], prim[1] * 0.0, prim[2], None, prim[4])
+    rng = np.random.default_rng(5)
+    tan = tuple(None if a is None else jnp.asarray(rng.normal(size=a.shape)) for a in prim)
+    # the law jumps at rest = 0 (k = ks/r for r > 0, ks at 0): no rest tangent there
+    tan = tan[:4] + (tan[4].at[1].set(0.0),)
+    cot = jnp.asarray(rng.normal(size=prim[0].shape))
+    idx = [k for k, a in enumerate(prim) if a is not None]
+
+    def wrap(law):
+        def f(*a):
+            full = list(prim)
+            for k, x in zip(idx, a):
+                full[k] = x
+            return law(*full)
+        return f
+
+    new, old = wrap(spring_law_fused), wrap(spring_law)
+    p = tuple(prim[k] for k in idx)
+    t = tuple(tan[k] for k in idx)
+
+    @jax.jit
+    def terms(p, t, cot):
+        fn, jn = jax.jvp(new, p, t)
+        fo, jo = jax.jvp(old, p, t)
+        vn = jax.vjp(new, *p)[1](cot)
+        vo = jax.vjp(old, *p)[1](cot)
+        h = 1e-6
+        fd = (new(*[a + h * b for a, b in zip(p, t)]) - new(*[a - h * b for a, b in zip(p, t)])) / (2 * h)
+        # second order through the rule: d/dks of the jvp (the rule is itself differentiable)
+        hn = jax.grad(lambda *a: jnp.sum(jax.jvp(new, a, t)[1] * cot), argnums=tuple(range(len(p))))(*p)
+        ho = jax.grad(lambda *a: jnp.sum(jax.jvp(old, a, t)[1] * cot), argnums=tuple(range(len(p))))(*p)
+        return fn, fo, jn, jo, vn, vo, fd, hn, ho
+
+    fn, fo, jn, jo, vn, vo, fd, hn, ho = terms(p, t, cot)
+    for a in (fn, jn, fd) + tuple(vn) + tuple(hn):
+        assert np.all(np.isfinite(np.asarray(a)))
+    np.testing.assert_allclose(np.asarray(fn), np.asarray(fo), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(jn), np.asarray(jo), rtol=1e-10, atol=1e-12)
+    # finite differences away from the degenerate spring (the force jumps at l = 0)
+    np.testing.assert_allclose(np.asarray(jn)[:-1], np.asarray(fd)[:-1], rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(jn)[-1], 0.0)
+    for a, b in zip(vn, vo):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
+    # vjp and jvp are each other's transposes: <cot, J t> = <J^T cot, t>
+    np.testing.assert_allclose(float(jnp.sum(cot * jn)), sum(float(jnp.sum(a * b)) for a, b in zip(vn, t)),
+                               rtol=1e-10)
+    for a, b in zip(hn, ho):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-10)
+
+
+def test_fused_spring_law_scalar_parameters():
+    """Scalar ks/kd/rest broadcast over the springs; their cotangents are summed."""
+    from jaxpba.springs import spring_law_fused
+    d, dv, _, _, _ = _law_cases(6)
+    d = d[:-1]
+    dv = dv[:-1]
+    sc = (jnp.asarray(3.0), jnp.asarray(0.4), jnp.asarray(0.9))
+    g = jax.jit(lambda *a: (jax.grad(lambda *b: jnp.sum(spring_law_fused(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a),
+                            jax.grad(lambda *b: jnp.sum(spring_law(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a)))(*sc)
+    for a, b in zip(*g):
+        assert np.shape(a) == ()
+        np.testing.assert_allclose(float(a), float(b), rtol=1e-10)
