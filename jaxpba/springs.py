@@ -127,7 +127,8 @@ def _law_terms(d, dv, ks, kd, rest, axis=-1):
         bkd = kr * wu2
         kw = k + c * wu2
     br = jnp.where(rpos, -kw * kr, -k * u)
-    beta = jnp.where(pos, beta, 0.0)
+    # 0 at l = 0; NaN once |d|^2 overflows (as the plain law's d / l), so blow-ups are seen
+    beta = jnp.where(pos, jnp.where(l2 < jnp.inf, beta, jnp.nan), 0.0)
     return beta, A, B, bks, bkd, jnp.where(pos, br, 0.0)
 
 
