@@ -54,10 +54,10 @@ import numpy as np
 from . import integrators as _integrators
 from . import struct
 from .forces import Gravity, LinearDrag
-from .lattice import LatticeSprings, _slices
+from .lattice import LatticeSprings, _slices, family_shape
 from .scene import ParticleState, Scene
 from .simulate import Trajectory, check_count, check_dt, scan_frames, simulate as _simulate
-from .springs import spring_law
+from .springs import per_length
 
 __all__ = ["stack", "unstack", "member", "size", "in_axes", "vmap", "simulate", "fit", "shard", "make_mesh",
            "batch_last_supported", "layout_for", "EnsembleTrajectory", "LayoutFallbackWarning"]
@@ -233,86 +233,172 @@ def _last(a):
     return jnp.moveaxis(jnp.asarray(a), 0, -1)
 
 
-class _BatchLastSystem:
-    """The physics of a stacked particle :class:`Scene`, arrays (N, 3, B).
+#: members per block of the batch-last kernel: each block runs its whole rollout in turn, so
+#: its working set (~25 arrays of N x 3 x block floats) stays in a core's L2 (1.25 MB on
+#: the reference Xeon). Measured on the 16 x 16 cloth (float32, CPU time, one process):
+#: 64 members per block 2.2x faster than one block of 256; 32 and 64 within noise.
+MEMBER_BLOCK = 64
 
-    Lattice springs use the one spring law (:func:`jaxpba.springs.spring_law`) on the
-    lattice's own slices (:func:`jaxpba.lattice._slices`), its vector axis before the
-    trailing member axis (``axis=2``), and the lattice's in-place slice adds.
+
+def _blocks(B: int, block: int):
+    """(number of blocks, members per block) for B members: blocks of at most ``block``
+    (:data:`MEMBER_BLOCK`), as equal as possible (the last block is padded by repeating
+    the last member when B does not divide evenly; padded results are dropped)."""
+    nb = -(-B // block)
+    return nb, -(-B // nb)
+
+
+def _split(a, nb: int, bb: int):
+    """(..., B) -> (nb, ..., bb): trailing member axis into blocks (edge-padded)."""
+    B = a.shape[-1]
+    if nb * bb != B:
+        a = jnp.concatenate([a, jnp.repeat(a[..., -1:], nb * bb - B, axis=-1)], axis=-1)
+    return jnp.moveaxis(a.reshape(a.shape[:-1] + (nb, bb)), -2, 0)
+
+
+def _join(a, B: int):
+    """(nb, bb, ...) -> (B, ...): blocks of a leading member axis back together."""
+    return a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:])[:B]
+
+
+class _BatchLastSystem:
+    """The physics of a stacked particle :class:`Scene` for one block of members, arrays
+    (3, N, b): vector component first, member axis trailing (the SIMD axis).
+
+    Lattice springs run as one stencil per offset family on a zero halo of width D (the
+    largest offset) around the (nx, ny) grid: the spring law in the form
+    ``f_p = w d``, ``w = (k (l - r) l + c (dv . d)) / l^2`` (:func:`jaxpba.springs.spring_law`
+    with ``n = d / l``; 0 where l = 0), ``k, c`` from :func:`jaxpba.springs.per_length`
+    precomputed once and zero on the halo, so every spring's w is one elementwise pass over
+    static slices and the force on each particle sums its families' p- and q-end terms
+    from static slices of w: no reductions over the 3-vector axis, no scatters, no pads
+    inside the step's fused loops. Same forces as the lattice's up to rounding (tested
+    against per-scene runs).
     """
 
-    def __init__(self, scenes: Scene):
-        self.inv_mass = _last(scenes.free / scenes.mass)[:, None, :]      # (N, 1, B)
-        self.mass = _last(scenes.mass * scenes.free)[:, None, :]
-        self.effects = []
+    def __init__(self, static, params):
+        self.static, self.p = static, params
+
+    @staticmethod
+    def prepare(scenes: Scene):
+        """(static structure, parameter pytree with a trailing member axis B)."""
+        static, params = [], {"inv_mass": _last(scenes.free / scenes.mass)[None],      # (1, N, B)
+                              "mass": _last(scenes.mass * scenes.free)[None], "effects": []}
         for e in scenes.effects:
             if isinstance(e, LatticeSprings):
-                # per family (a, b, B) or (B,) for a scalar per member
-                fam = [tuple(_last(a[k]) for a in (e.ks, e.kd, e.rest)) for k in range(len(e.offsets))]
-                self.effects.append(("lattice", e, fam))
+                D = max(max(di, abs(dj)) for di, dj in e.offsets)
+                fams = []
+                for k, off in enumerate(e.offsets):
+                    rest = _last(e.rest[k])
+                    ks, kd = _last(e.ks[k]), (_last(e.kd[k]) if e._damped(k) else None)
+                    kk, cc = per_length(ks, kd, rest)
+                    shape = tuple(family_shape(e.shape, off)) + (rest.shape[-1],)
+                    pad = ((D, D), (D, D), (0, 0))
+                    fams.append(tuple(None if a is None else jnp.pad(jnp.broadcast_to(a, shape), pad)
+                                      for a in (kk, cc, rest)))
+                static.append(("lattice", e.shape, e.offsets, D))
+                params["effects"].append(fams)
             elif isinstance(e, Gravity):
-                self.effects.append(("gravity", e, _last(e.g)[None]))     # (1, 3, B)
+                static.append(("gravity",))
+                params["effects"].append(_last(e.g)[:, None])                           # (3, 1, B)
             elif isinstance(e, LinearDrag):
+                if not e.active:
+                    continue
                 c = _last(jnp.asarray(e.c))
-                c = c[:, None, :] if c.ndim == 2 else c                    # (N, 1, B) or (B,)
-                self.effects.append(("drag", e, (c, _last(e.wind)[None])))
+                static.append(("drag",))
+                params["effects"].append((c[None] if c.ndim == 2 else c[None, None], _last(e.wind)[:, None]))
+        return tuple(static), params
 
-    def _lattice(self, e, fam, x, v):
-        nx, ny = e.shape
-        B = x.shape[-1]
-        X, V = x.reshape(nx, ny, 3, B), v.reshape(nx, ny, 3, B)
-        out = jnp.zeros_like(X)
-        for (ks, kd, rest), off in zip(fam, e.offsets):
-            p, q = _slices(e.shape, off)
-            # (a, b, 3, B): the vector axis is 2, ks/kd/rest are (a, b, B) or (B,)
-            f = spring_law(X[q] - X[p], V[q] - V[p], ks.astype(x.dtype), kd.astype(x.dtype), rest.astype(x.dtype),
-                           axis=2)
-            out = out.at[p].add(f).at[q].add(-f)
-        return out.reshape(nx * ny, 3, B)
+    @staticmethod
+    def _lattice(shape, offsets, D, fams, x, v):
+        nx, ny = shape
+        b = x.shape[-1]
+        pad = ((0, 0), (D, D), (D, D), (0, 0))
+        # the haloed state, materialised once per step (a pad fused into the stencils would branch per element)
+        X, V = jax.lax.optimization_barrier((jnp.pad(x.reshape(3, nx, ny, b), pad),
+                                             jnp.pad(v.reshape(3, nx, ny, b), pad)))
+        NX, NY = nx + 2 * D, ny + 2 * D
+        xc = X[:, D:D + nx, D:D + ny]
+        out = jnp.zeros_like(xc)
+        for (k, c, rest), (di, dj) in zip(fams, offsets):
+            p, q = _slices((NX, NY), (di, dj))
+            d = X[(slice(None),) + q] - X[(slice(None),) + p]
+            s = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+            pos = s > 0
+            ss = jnp.where(pos, s, 1.0)
+            l = jnp.sqrt(ss)
+            num = k.astype(x.dtype) * (l - rest.astype(x.dtype)) * l
+            if c is not None:
+                dv = V[(slice(None),) + q] - V[(slice(None),) + p]
+                num = num + c.astype(x.dtype) * (dv[0] * d[0] + dv[1] * d[1] + dv[2] * d[2])
+            w = jnp.where(pos, num / ss, 0.0)      # (nx + 2D - di, ny + 2D - |dj|, b); 0 on the halo
+            m = max(0, -dj)
+            wp = w[D:D + nx, D - m:D - m + ny]                  # springs whose p end is the particle
+            wq = w[D - di:D - di + nx, D - dj - m:D - dj - m + ny]   # ... whose q end is
+            out = (out + wp * (X[:, D + di:D + di + nx, D + dj:D + dj + ny] - xc)
+                   - wq * (xc - X[:, D - di:D - di + nx, D - dj:D - dj + ny]))
+        return out.reshape(x.shape)
 
     def acceleration(self, x, v, t):
         f = jnp.zeros_like(x)
-        for kind, e, data in self.effects:
-            if kind == "lattice":
-                f = f + self._lattice(e, data, x, v).astype(x.dtype)
-            elif kind == "gravity":
-                f = f + self.mass.astype(x.dtype) * data.astype(x.dtype)
+        for st, data in zip(self.static, self.p["effects"]):
+            if st[0] == "lattice":
+                f = f + self._lattice(*st[1:], data, x, v)
+            elif st[0] == "gravity":
+                f = f + self.p["mass"].astype(x.dtype) * data.astype(x.dtype)
             else:
                 c, wind = data
                 f = f - c.astype(x.dtype) * (v - wind.astype(x.dtype))
-        return f * self.inv_mass.astype(x.dtype)
+        return f * self.p["inv_mass"].astype(x.dtype)
 
 
-def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check, unroll):
+def _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check, unroll, block):
     integ = _integrators.get(scenes.default_integrator if integrator is None else integrator)
-    system = _BatchLastSystem(scenes)
+    static, params = _BatchLastSystem.prepare(scenes)
     save_fn = save if save is not None else (lambda s: s)
     dt = jnp.asarray(dt, jnp.result_type(states.t))
-
-    def to_first(x, v, t):
-        return ParticleState(x=jnp.moveaxis(x, -1, 0), v=jnp.moveaxis(v, -1, 0), t=t, attrs={})
-
-    def one(carry):
-        x, v, t, bad, k = carry
-        x, v = integ.advance(system, x, v, t, dt)
-        t = t + dt
-        k = k + 1
-        if check:
-            ok = jnp.all(jnp.isfinite(x), axis=(0, 1)) & jnp.all(jnp.isfinite(v), axis=(0, 1))
-            bad = jnp.where((bad < 0) & ~ok, k, bad)
-        return x, v, t, bad, k
-
     B = states.x.shape[0]
-    carry = (_last(states.x), _last(states.v), states.t, jnp.full((B,), -1, jnp.int32), jnp.asarray(0, jnp.int32))
-    carry, out = scan_frames(one, carry, steps, save_every,
-                             lambda c: (c[2], jax.vmap(save_fn)(to_first(*c[:3]))),
-                             checkpoint=checkpoint, unroll=unroll)
-    if out is not None:   # (F-1, B, ...) -> (B, F-1, ...)
-        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), out)
-    final = to_first(*carry[:3])
+    nb, bb = _blocks(B, block)
+
+    def to_first(x, v, t):   # (3, N, b) -> (b, N, 3)
+        return ParticleState(x=jnp.transpose(x, (2, 1, 0)), v=jnp.transpose(v, (2, 1, 0)), t=t, attrs={})
+
+    def run_block(args):
+        x, v, t, prm = args
+        system = _BatchLastSystem(static, prm)
+
+        def one(carry):
+            x, v, t, bad, k = carry
+            x, v = integ.advance(system, x, v, t, dt)
+            t = t + dt
+            k = k + 1
+            if check:
+                ok = jnp.all(jnp.isfinite(x), axis=(0, 1)) & jnp.all(jnp.isfinite(v), axis=(0, 1))
+                bad = jnp.where((bad < 0) & ~ok, k, bad)
+            return x, v, t, bad, k
+
+        carry = (x, v, t, jnp.full((bb,), -1, jnp.int32), jnp.asarray(0, jnp.int32))
+        carry, out = scan_frames(one, carry, steps, save_every,
+                                 lambda c: (c[2], jax.vmap(save_fn)(to_first(*c[:3]))),
+                                 checkpoint=checkpoint, unroll=unroll)
+        fin = to_first(*carry[:3])
+        if out is not None:   # (F, b, ...) -> (b, F, ...)
+            out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), out)
+        return fin, carry[3], out
+
+    def comp_first(a):        # (B, N, 3) -> (3, N, B)
+        return jnp.transpose(jnp.asarray(a), (2, 1, 0))
+
+    sp = functools.partial(_split, nb=nb, bb=bb)
+    args = (sp(comp_first(states.x)), sp(comp_first(states.v)), sp(jnp.asarray(states.t)),
+            jax.tree_util.tree_map(sp, params))
+    if nb == 1:
+        res = jax.tree_util.tree_map(lambda a: a[None], run_block(jax.tree_util.tree_map(lambda a: a[0], args)))
+    else:   # one block after another, each its whole rollout
+        res = jax.lax.map(run_block, args)
+    final, bad, out = jax.tree_util.tree_map(lambda a: _join(a, B), res)
     # the one stitching of frames, per member
-    return jax.vmap(lambda s0, o, fin, bad: Trajectory.from_scan(s0, o, fin, bad, save))(states, out, final,
-                                                                                            carry[3])
+    return jax.vmap(lambda s0, o, fin, bad: Trajectory.from_scan(s0, o, fin, bad, save))(states, out, final, bad)
 
 
 def _ensemble_traj(traj, layout, reason):
@@ -374,7 +460,7 @@ def simulate(scenes, states, dt, steps: int, *, integrator=None, save_every: int
             logger.info(msg)
             warnings.warn(msg, LayoutFallbackWarning, stacklevel=2)
     tr = _simulate_jit(scenes, states, dt, steps=steps, integrator=integrator, save_every=save_every, save=save,
-                       checkpoint=checkpoint, check=check, unroll=unroll, layout=used,
+                       checkpoint=checkpoint, check=check, unroll=unroll, layout=used, block=int(MEMBER_BLOCK),
                        axes=(_flat_axes(scenes), _flat_axes(states)))
     return _ensemble_traj(tr, used, why)
 
@@ -388,11 +474,11 @@ SIMULATE_TRACE_COUNT = [0]
 
 
 def _simulate_impl(scenes, states, dt, *, steps, integrator, save_every, save, checkpoint, check, unroll, layout,
-                   axes):
+                   block, axes):
     SIMULATE_TRACE_COUNT[0] += 1
     if layout == "batch_last":
         return _simulate_batch_last(scenes, states, dt, steps, integrator, save_every, save, checkpoint, check,
-                                    unroll)
+                                    unroll, block)
 
     def one(sc, st):
         # under vmap first_nonfinite is traced, so simulate records it and never raises
@@ -406,7 +492,7 @@ def _simulate_impl(scenes, states, dt, *, steps, integrator, save_every, save, c
 
 # compiled once per scene structure and static options (scenes, states, dt are traced)
 _simulate_jit = jax.jit(_simulate_impl, static_argnames=("steps", "integrator", "save_every", "save", "checkpoint",
-                                                         "check", "unroll", "layout", "axes"))
+                                                         "check", "unroll", "layout", "block", "axes"))
 
 
 # ----------------------------------------------------------------- ensemble fits

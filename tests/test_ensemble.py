@@ -48,6 +48,28 @@ def test_ensemble_equals_per_scene(ens):
     assert fast.frames.x.shape == (3, 3, 16, 3) and fast.first_nonfinite.shape == (3,)
 
 
+def test_batch_last_blocks_halo_and_bending_equal_vmap(monkeypatch):
+    """Members in blocks (3 members in blocks of 2: the last block padded), a non-square
+    lattice with bending springs (halo of 2), per-spring ks, per-particle drag: equal to
+    the vmap layout (itself equal to per-scene runs above)."""
+    rng = np.random.default_rng(1)
+
+    def mk(k):
+        ks = [k, 1.5 * k, 0.5 * k, 0.4 * k, 0.2 * k, rng.uniform(0.1, 0.3, (4, 3)) * k]
+        return jp.cloth(4, 5, ks=ks, kd=[0.1, 0.1, 0.05, 0.0, 0.02, 0.02], spacing=0.01, particle_mass=1.0,
+                        offsets=jp.lattice.STRUCTURAL + jp.lattice.SHEAR + jp.lattice.BENDING, dtype=np.float64,
+                        extra_effects=[jp.LinearDrag.create(rng.uniform(0.0, 0.1, 20))])
+    S = ensemble.stack([mk(k) for k in KS])
+    X = ensemble.stack([s.initial_state(rng.normal(size=(20, 3)) * 0.1) for s in ensemble.unstack(S)])
+    monkeypatch.setattr(ensemble, "MEMBER_BLOCK", 2)
+    fast = ensemble.simulate(S, X, 1e-3, 30, save_every=10, layout="batch_last", check=True)
+    plain = ensemble.simulate(S, X, 1e-3, 30, save_every=10, layout="vmap", check=True)
+    np.testing.assert_allclose(fast.frames.x, plain.frames.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(fast.final.v, plain.final.v, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(fast.first_nonfinite, plain.first_nonfinite)
+    assert fast.frames.x.shape == (3, 4, 20, 3) and not np.allclose(fast.final.x[0], fast.final.x[2])
+
+
 def test_vmap_fallback_for_graph_springs_and_contact():
     mk = lambda k: jp.cloth(3, ks=k, layout="graph", dtype=np.float64,
                             colliders=[jp.GroundPlane.create(height=-0.005)])
