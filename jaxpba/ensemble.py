@@ -331,7 +331,7 @@ class _BatchLastSystem:
             if c is not None:
                 dv = V[(slice(None),) + q] - V[(slice(None),) + p]
                 num = num + c.astype(x.dtype) * (dv[0] * d[0] + dv[1] * d[1] + dv[2] * d[2])
-            w = jnp.where(pos, num / ss, 0.0)      # (nx + 2D - di, ny + 2D - |dj|, b); 0 on the halo
+            w = jnp.where(pos, num / (l * l), 0.0)      # (nx + 2D - di, ny + 2D - |dj|, b); 0 on the halo
             m = max(0, -dj)
             wp = w[D:D + nx, D - m:D - m + ny]                  # springs whose p end is the particle
             wq = w[D - di:D - di + nx, D - dj - m:D - dj - m + ny]   # ... whose q end is

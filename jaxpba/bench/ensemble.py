@@ -13,7 +13,11 @@ springs, kd = 0.5, dt = 1e-4, symplectic Euler, float32), each with its own ks
 
 Goals (issue 12): ensemble >= 3x the loop at 64 members and >= 4x at 256.
 
-Reports scene-steps per second for each and the ratios; Warp CPU looping over the scenes
+Reports scene-steps per second for each and the ratios, from wall time and (``*_cpu``)
+from this process's CPU time (user + sys) of the same best run: on a machine shared with
+other jobs the CPU-time ratio is the steadier one (it charges the ensemble for both
+cores where XLA splits its loops over them, so it understates the quiet-machine wall
+ratio); Warp CPU looping over the scenes
 is the reference 9.4k scene-steps/s measured in ``shared/peers`` (not re-measured here).
 """
 from __future__ import annotations
@@ -27,10 +31,25 @@ import numpy as np
 
 from .. import ensemble, simulate
 from ..builders import cloth
-from .common import best_time, log, report, write_outputs
+from .common import log, report, write_outputs
 
 DT = 1e-4
 WARP_CPU_LOOP_REFERENCE = 9.4e3   # scene-steps/s, shared/peers/README.md (16 x 16, 1 scene at a time)
+
+
+def _best(fn, repeats: int = 3):
+    """(first call wall s, best wall s, CPU s of that best run, output)."""
+    t = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    best, best_cpu = float("inf"), float("inf")
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        out = jax.block_until_ready(fn())
+        w, c = time.perf_counter() - t, time.process_time() - c
+        if w < best:
+            best, best_cpu = w, c
+    return first, best, best_cpu, out
 
 
 def run_members(B: int, n: int, steps: int) -> dict:
@@ -47,8 +66,9 @@ def run_members(B: int, n: int, steps: int) -> dict:
     for name, lay in (("ensemble", "auto"), ("ensemble_vmap", "vmap")):
         f = jax.jit(lambda s, x, lay=lay: ensemble.simulate(s, x, DT, steps, save_every=steps, layout=lay).final.x)
         log(f"ensemble B={B} n={n} {name}")
-        comp, best, res = best_time(f, scenes, states, repeats=3)
+        comp, best, best_cpu, res = _best(lambda f=f: f(scenes, states))
         rec[f"{name}_scene_steps_per_s"] = B * steps / best
+        rec[f"{name}_cpu_scene_steps_per_s"] = B * steps / best_cpu
         rec[f"{name}_compile_s"] = comp - best
         out[name] = np.asarray(res)
 
@@ -58,23 +78,22 @@ def run_members(B: int, n: int, steps: int) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(one(members[0], st0[0]))
     rec["loop_compile_s"] = time.perf_counter() - t
-    best = float("inf")
-    for _ in range(3):
-        t = time.perf_counter()
-        res = [one(m, s) for m, s in zip(members, st0)]
-        jax.block_until_ready(res)
-        best = min(best, time.perf_counter() - t)
+    _, best, best_cpu, res = _best(lambda: [one(m, s) for m, s in zip(members, st0)])
     rec["loop_scene_steps_per_s"] = B * steps / best
+    rec["loop_cpu_scene_steps_per_s"] = B * steps / best_cpu
     loop = np.stack([np.asarray(r) for r in res])
     rec["max_abs_diff_ensemble_vs_loop_m"] = float(np.max(np.abs(out["ensemble"] - loop)))
     rec["max_abs_diff_vmap_vs_loop_m"] = float(np.max(np.abs(out["ensemble_vmap"] - loop)))
     rec["ratio_ensemble_vs_loop"] = rec["ensemble_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
+    rec["ratio_ensemble_vs_loop_cpu"] = rec["ensemble_cpu_scene_steps_per_s"] / rec["loop_cpu_scene_steps_per_s"]
+    rec["member_block"] = ensemble.MEMBER_BLOCK
     rec["layout_auto"] = ensemble.simulate(scenes, states, DT, 1).layout
     rec["ratio_vmap_vs_loop"] = rec["ensemble_vmap_scene_steps_per_s"] / rec["loop_scene_steps_per_s"]
     rec["warp_cpu_loop_reference_scene_steps_per_s"] = WARP_CPU_LOOP_REFERENCE
     rec["ratio_ensemble_vs_warp_reference"] = rec["ensemble_scene_steps_per_s"] / WARP_CPU_LOOP_REFERENCE
     log(f"  B={B}: ensemble {rec['ensemble_scene_steps_per_s']:.0f}, vmap {rec['ensemble_vmap_scene_steps_per_s']:.0f}, "
-        f"loop {rec['loop_scene_steps_per_s']:.0f} scene-steps/s (x{rec['ratio_ensemble_vs_loop']:.2f})")
+        f"loop {rec['loop_scene_steps_per_s']:.0f} scene-steps/s (x{rec['ratio_ensemble_vs_loop']:.2f}; "
+        f"CPU time x{rec['ratio_ensemble_vs_loop_cpu']:.2f})")
     return rec
 
 
