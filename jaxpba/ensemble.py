@@ -9,9 +9,10 @@ equal in every member, kept once and never batched (``in_axes`` None: see
 * :func:`simulate` runs all members in one call and returns a :class:`~jaxpba.Trajectory`
   whose leaves have a leading axis B (exactly what ``jax.vmap(jaxpba.simulate)`` returns).
   For particle scenes of lattice springs, gravity and drag with an explicit integrator it
-  runs them with the member axis as the *trailing* array axis (x of shape (N, 3, B)):
-  on XLA's CPU backend that vectorises across members, where plain ``vmap`` of the step
-  is slowed by batched pads/scatters. Other scenes (graph springs, contact, rigid, FEM,
+  runs them with the member axis as the *trailing* array axis (x of shape (3, N, b), in
+  blocks of at most :data:`MEMBER_BLOCK` members, each block's whole rollout in turn so
+  its working set stays in cache): on XLA's CPU backend that vectorises across members,
+  where plain ``vmap`` of the step is slowed by batched pads/scatters. Other scenes (graph springs, contact, rigid, FEM,
   fluids) use ``jax.vmap``. Same results either way (tested); ``layout=`` chooses, and
   the result's ``layout``/``layout_reason`` say which ran and why (a fallback under
   ``layout="auto"`` also warns once, :class:`LayoutFallbackWarning`).
