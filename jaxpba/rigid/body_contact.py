@@ -41,7 +41,7 @@ from .. import struct
 from .. import validate as V
 from . import collide
 from .broadphase import Pairs, first_true as _first, sweep_pairs
-from .contact import _tangents, check_colliders
+from .contact import check_colliders
 from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics
 
@@ -53,9 +53,10 @@ class Contacts(NamedTuple):
     other body (B: static collider); n (C, 3) unit normal from b towards a; ra, rb (C, 3)
     contact point minus each body's centre [m]; gap (C,) [m] (< 0 penetrating); valid (C,)
     bool; key (C,) int32 identity of the contact across steps (body, other body or
-    collider, point index; invalid slots: int32 max); pairs: the broad phase's
-    :class:`Pairs`; count () int32 contacts found; overflow () int32 pairs or contacts
-    possibly missed (0: none)."""
+    collider, point index; invalid slots: int32 max); src (C,) int32 the candidate each
+    slot came from (see :func:`num_candidates`; invalid slots: the candidate count);
+    pairs: the broad phase's :class:`Pairs`; count () int32 contacts found; overflow ()
+    int32 pairs or contacts possibly missed (0: none)."""
 
     a: jnp.ndarray
     b: jnp.ndarray
@@ -65,6 +66,7 @@ class Contacts(NamedTuple):
     gap: jnp.ndarray
     valid: jnp.ndarray
     key: jnp.ndarray
+    src: jnp.ndarray
     pairs: Pairs
     count: jnp.ndarray
     overflow: jnp.ndarray
@@ -74,9 +76,13 @@ _NOKEY = np.iinfo(np.int32).max
 
 
 class ContactCache(NamedTuple):
-    """Warm start carried in ``RigidState.contact``: key (C,) int32 sorted contact keys
-    (see :class:`Contacts`), impulse (C, 3) world impulse of each contact in the last step
-    [N s]."""
+    """Warm start carried in ``RigidState.contact``, indexed by contact *candidate* (see
+    :func:`num_candidates`), so that no per-step sort of the contacts is needed:
+    key (M,) int32 the last step's body pairs i * B + j (i < j), sorted (unused pair
+    slots: int32 max); impulse (N, 3) world impulse of each candidate in the last step
+    [N s] (0 where it was no contact): first the collider candidates (collider, body,
+    point; the same every step), then the pair candidates (side, pair in the order of
+    ``key``, point), found again by searching the current pairs in ``key``."""
 
     key: jnp.ndarray
     impulse: jnp.ndarray
@@ -187,8 +193,23 @@ def find_contacts(model, scene, state, kin: Kinematics) -> Contacts:
     overflow = (pair_overflow + jnp.maximum(count - C, 0)).astype(jnp.int32)
     return Contacts(a=jnp.where(valid, a[k], B), b=jnp.where(valid, b[k], B), n=pick(n), ra=pick(ra),
                     rb=pick(rb), gap=jnp.where(valid, gap[k], 1.0), valid=valid,
-                    key=jnp.where(valid, key[k], _NOKEY).astype(jnp.int32), pairs=pr, count=count,
+                    key=jnp.where(valid, key[k], _NOKEY).astype(jnp.int32),
+                    src=jnp.where(valid, k, a.shape[0]).astype(jnp.int32), pairs=pr, count=count,
                     overflow=overflow)
+
+
+def num_candidates(model, scene):
+    """Static layout of the contact candidates of :func:`find_contacts` (before
+    compaction): (ground, per_pair, total) with ground = colliders x B x K collider
+    candidates (collider, body, point), then 2 x pair_capacity x per_pair pair candidates
+    (side: points of body i against body j, then of j against i; pair slot; point)."""
+    B, K = scene.points.shape[0], scene.points.shape[1]
+    ground = len(model.colliders) * B * K
+    if B < 2:
+        return ground, 0, ground
+    S = 0 if isinstance(model, SmoothBodyContact) else model.shapes.samples.shape[1]
+    per = K + S
+    return ground, per, ground + 2 * int(model.pair_capacity) * per
 
 
 def _mv(A, x):
@@ -201,73 +222,113 @@ def _pad(x, value=0.0):
     return jnp.concatenate([x, jnp.full((1,) + x.shape[1:], value, x.dtype)], 0)
 
 
+def _cross3(u, v):
+    """Cross products of vectors stored by component, u, v (3, ...) -> (3, ...)."""
+    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
+def _dot3(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _mv3(A, x):
+    """Matrix-vector products by component: A (3, 3, ...), x (3, ...) -> (3, ...)."""
+    return jnp.stack([A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2] for i in range(3)])
+
+
+def _tangents3(n):
+    """:func:`jaxpba.rigid.contact._tangents` by component: n (3, C) -> t1, t2 (3, C)."""
+    use_x = jnp.abs(n[0]) < 0.9
+    one, zero = jnp.ones_like(n[0]), jnp.zeros_like(n[0])
+    t1 = _cross3(n, jnp.stack([jnp.where(use_x, one, zero), jnp.where(use_x, zero, one), zero]))
+    t1 = t1 / jnp.sqrt(_dot3(t1, t1))
+    return t1, _cross3(n, t1)
+
+
+def _scatter3(x, idx, nb):
+    """Sums (3, nb) of the columns of x (3, C) by body index idx (C,)."""
+    return jnp.zeros((3, nb), x.dtype).at[:, idx].add(x)
+
+
 def _pgs(ct: Contacts, v, w, minv, Iinv, target, mu, iterations: int, friction: bool, warm=None):
     """Parallel projected Gauss-Seidel with mass splitting. v, w, minv, Iinv: bodies
     padded with a static body (index B, zero inverse mass); warm (C, 3): world impulses
     to start from (applied first). Returns (v, w, J) with J (C, 3) each contact's world
-    impulse."""
-    a, b, n, ra, rb = ct.a, ct.b, ct.n, ct.ra, ct.rb
-    nb = v.shape[0]
+    impulse.
+
+    Vectors are held by component, (3, C) and (3, B + 1), inside: on XLA CPU a cross
+    product of (C, 3) arrays cost 19x one of (3, C) arrays (0.53 ms against 0.028 ms
+    for C = 8192), and the iterations are made of such products."""
+    a, b = ct.a, ct.b
+    n, ra, rb = ct.n.T, ct.ra.T, ct.rb.T                   # (3, C)
+    v, w = v.T, w.T                                        # (3, nb)
+    IT = jnp.moveaxis(Iinv, 0, -1)                         # (3, 3, nb)
+    nb = v.shape[1]
     vf = ct.valid.astype(v.dtype)
     cnt = jax.ops.segment_sum(vf, a, nb) + jax.ops.segment_sum(vf, b, nb)
     cnt = jnp.maximum(cnt, 1.0)
     sa, sb = cnt[a], cnt[b]
-    Ia, Ib = Iinv[a], Iinv[b]
+    Ia, Ib = IT[:, :, a], IT[:, :, b]
+    ma, mb = minv[a], minv[b]
 
     def eff(d):
-        ca, cb = jnp.cross(ra, d), jnp.cross(rb, d)
-        ka = minv[a] + jnp.sum(ca * _mv(Ia, ca), -1)
-        kb = minv[b] + jnp.sum(cb * _mv(Ib, cb), -1)
+        ca, cb = _cross3(ra, d), _cross3(rb, d)
+        ka = ma + _dot3(ca, _mv3(Ia, ca))
+        kb = mb + _dot3(cb, _mv3(Ib, cb))
         k = sa * ka + sb * kb
         return vf / jnp.where(k > 0, k, 1.0)
 
     kn = eff(n)
     if friction:
-        t1, t2 = _tangents(n)
+        t1, t2 = _tangents3(n)
         k1, k2 = eff(t1), eff(t2)
 
     def apply(v, w, J):
-        F = jax.ops.segment_sum(J, a, nb) - jax.ops.segment_sum(J, b, nb)
-        T = jax.ops.segment_sum(jnp.cross(ra, J), a, nb) - jax.ops.segment_sum(jnp.cross(rb, J), b, nb)
-        return v + minv[:, None] * F, w + _mv(Iinv, T)
+        # materialised before the scatters: XLA CPU would otherwise fuse the whole
+        # iteration into each scatter's (scalar) loop, 3x slower
+        J, Ta, Tb = jax.lax.optimization_barrier((J, _cross3(ra, J), _cross3(rb, J)))
+        F = _scatter3(J, a, nb) - _scatter3(J, b, nb)
+        T = _scatter3(Ta, a, nb) - _scatter3(Tb, b, nb)
+        return v + minv[None, :] * F, w + _mv3(IT, T)
 
     def body(_, c):
         v, w, ln, lt = c
-        vrel = v[a] + jnp.cross(w[a], ra) - v[b] - jnp.cross(w[b], rb)
-        vn = jnp.sum(vrel * n, -1)
+        vrel = v[:, a] + _cross3(w[:, a], ra) - v[:, b] - _cross3(w[:, b], rb)
+        vn = _dot3(vrel, n)
         ln2 = jnp.maximum(ln + kn * (target - vn), 0.0)
-        J = (ln2 - ln)[:, None] * n
+        J = (ln2 - ln)[None, :] * n
         if friction:
-            lt2 = lt - jnp.stack([k1 * jnp.sum(vrel * t1, -1), k2 * jnp.sum(vrel * t2, -1)], -1)
-            m2 = jnp.sum(lt2 * lt2, -1)
+            lt2 = lt - jnp.stack([k1 * _dot3(vrel, t1), k2 * _dot3(vrel, t2)])
+            m2 = lt2[0] * lt2[0] + lt2[1] * lt2[1]
             lim = mu * ln2
             mag = jnp.sqrt(jnp.where(m2 > 0, m2, 1.0))
-            lt2 = jnp.where((m2 > lim * lim)[:, None], lt2 * (lim / mag)[:, None], lt2)
+            lt2 = jnp.where((m2 > lim * lim)[None, :], lt2 * (lim / mag)[None, :], lt2)
             d = lt2 - lt
-            J = J + d[:, :1] * t1 + d[:, 1:] * t2
+            J = J + d[:1] * t1 + d[1:] * t2
         else:
             lt2 = lt
         v, w = apply(v, w, J)
         return v, w, ln2, lt2
 
-    C = n.shape[0]
+    C = n.shape[1]
     ln = jnp.zeros((C,), v.dtype)
-    lt = jnp.zeros((C, 2), v.dtype)
+    lt = jnp.zeros((2, C), v.dtype)
     if warm is not None:
-        ln = jnp.maximum(jnp.sum(warm * n, -1), 0.0) * vf
-        J0 = ln[:, None] * n
+        warm = warm.T
+        ln = jnp.maximum(_dot3(warm, n), 0.0) * vf
+        J0 = ln[None, :] * n
         if friction:
-            lt = jnp.stack([jnp.sum(warm * t1, -1), jnp.sum(warm * t2, -1)], -1) * vf[:, None]
-            m2 = jnp.sum(lt * lt, -1)
+            lt = jnp.stack([_dot3(warm, t1), _dot3(warm, t2)]) * vf[None, :]
+            m2 = lt[0] * lt[0] + lt[1] * lt[1]
             lim = mu * ln
-            lt = jnp.where((m2 > lim * lim)[:, None], lt * (lim / jnp.sqrt(jnp.where(m2 > 0, m2, 1.0)))[:, None], lt)
-            J0 = J0 + lt[:, :1] * t1 + lt[:, 1:] * t2
+            lt = jnp.where((m2 > lim * lim)[None, :], lt * (lim / jnp.sqrt(jnp.where(m2 > 0, m2, 1.0)))[None, :], lt)
+            J0 = J0 + lt[:1] * t1 + lt[1:] * t2
         v, w = apply(v, w, J0)
     v, w, ln, lt = jax.lax.fori_loop(0, int(iterations), body, (v, w, ln, lt))
-    J = ln[:, None] * n
+    J = ln[None, :] * n
     if friction:
-        J = J + lt[:, :1] * t1 + lt[:, 1:] * t2
-    return v, w, J
+        J = J + lt[:1] * t1 + lt[1:] * t2
+    return v.T, w.T, J.T
 
 
 def _warn_overflow(n):
@@ -389,16 +450,27 @@ class BodyContact(MaterialFields):
         bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
         target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
         warm = None
+        NG, KP, N = num_candidates(self, scene)
+        M = ct.pairs.i.shape[0]
+        pkey = jnp.where(ct.pairs.valid, ct.pairs.i * B + ct.pairs.j, _NOKEY).astype(jnp.int32) if KP else None
         cache = getattr(state, "contact", None)
-        if isinstance(cache, ContactCache) and cache.key.shape == ct.key.shape:
-            C = ct.key.shape[0]
-            j = jnp.minimum(jnp.searchsorted(cache.key, ct.key, method="sort"), C - 1)
-            hit = (cache.key[j] == ct.key) & ct.valid
-            warm = jnp.where(hit[:, None], cache.impulse[j].astype(dtype), 0.0)
+        if isinstance(cache, ContactCache) and cache.impulse.shape[0] == N and (not KP or cache.key.shape == (M,)):
+            prev = cache.impulse.astype(dtype)
+            if KP:          # this step's pairs found among the last step's (sorted keys)
+                j = jnp.minimum(jnp.searchsorted(cache.key, pkey, method="scan_unrolled"), M - 1)
+                hit = (cache.key[j] == pkey) & ct.pairs.valid
+                pp = prev[NG:].reshape(2, M, KP, 3)[:, j]
+                prev = jnp.concatenate([prev[:NG], jnp.where(hit[None, :, None, None], pp, 0.0).reshape(-1, 3)])
+            warm = jnp.where(ct.valid[:, None], prev[jnp.minimum(ct.src, N - 1)], 0.0)
         v2, w2, J = _pgs(ct, v, w, minv, Iinv, target, jnp.asarray(self.friction, dtype), self.iterations, True,
                          warm)
-        order = jnp.argsort(ct.key)
-        new_cache = ContactCache(key=ct.key[order], impulse=jnp.where(ct.valid[:, None], J, 0.0)[order])
+        cj = jnp.zeros((N, 3), dtype).at[ct.src].set(J, mode="drop", unique_indices=True)   # invalid: src = N
+        if KP:
+            order = jnp.argsort(pkey)
+            cj = jnp.concatenate([cj[:NG], cj[NG:].reshape(2, M, KP, 3)[:, order].reshape(-1, 3)])
+            new_cache = ContactCache(key=pkey[order], impulse=cj)
+        else:
+            new_cache = ContactCache(key=jnp.full((1,), _NOKEY, jnp.int32), impulse=cj)
         slop, beta, vmax = (jnp.asarray(x, dtype) for x in (self.slop, self.correction, self.recovery_speed))
         depth = jnp.maximum(-gap - slop, 0.0)
         ptarget = jnp.where(gap < 0, jnp.minimum(beta * depth / dt, vmax), -jnp.maximum(gap, 0.0) / dt)
@@ -411,9 +483,10 @@ class BodyContact(MaterialFields):
 
     def initial_cache(self, scene, state=None) -> ContactCache:
         """An empty warm start (``RigidState.contact`` of an initial state)."""
-        C = int(self.contact_capacity)
-        return ContactCache(key=jnp.full((C,), _NOKEY, jnp.int32),
-                            impulse=jnp.zeros((C, 3), scene.mass.dtype))
+        _, KP, N = num_candidates(self, scene)
+        M = int(self.pair_capacity) if KP else 1
+        return ContactCache(key=jnp.full((M,), _NOKEY, jnp.int32),
+                            impulse=jnp.zeros((N, 3), scene.mass.dtype))
 
 
 @struct.dataclass

@@ -29,12 +29,17 @@ __all__ = ["Pairs", "sweep_pairs", "first_true"]
 
 def first_true(mask, size: int):
     """Indices (size,) of the first ``size`` True entries of a 1-D mask, in order, then
-    of False entries (a stable sort: compiles much faster than ``jnp.nonzero(size=)`` on CPU)."""
+    of False entries in order (then zeros when ``size`` exceeds the mask): the permutation
+    of a stable sort of ``~mask``, built by a prefix sum and one scatter, O(n) (sorting
+    on XLA CPU cost 4 ms for 34k entries against 0.2 ms; compiles faster than
+    ``jnp.nonzero(size=)``)."""
     n = mask.shape[0]
-    order = jnp.argsort(jnp.logical_not(mask), stable=True).astype(jnp.int32)
-    if size <= n:
-        return order[:size]
-    return jnp.concatenate([order, jnp.zeros((size - n,), jnp.int32)])
+    m = mask.astype(jnp.int32)
+    c = jnp.cumsum(m)
+    nt = c[-1]
+    ar = jnp.arange(n, dtype=jnp.int32)
+    pos = jnp.where(mask, c - 1, nt + ar - c)          # rank among the Trues, else among the Falses
+    return jnp.zeros((size,), jnp.int32).at[pos].set(ar, mode="drop", unique_indices=True)
 
 
 _first = first_true
