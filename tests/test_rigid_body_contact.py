@@ -105,6 +105,18 @@ def test_sweep_finds_all_pairs_and_reports_overflow():
     assert int(two.count) == 1 and int(two.overflow) == 0
 
 
+def test_first_true_is_the_stable_sort_permutation():
+    # the compaction of the broad phase and of the contact slots (prefix sum + scatter)
+    # must equal a stable sort of ~mask: Trues first, then Falses, each in order
+    rng = np.random.default_rng(2)
+    m = rng.random(50) < 0.3
+    ft = jax.jit(broadphase.first_true, static_argnums=1)
+    for size in (7, 50, 60):
+        want = np.argsort(~m, kind="stable")
+        want = want[:size] if size <= 50 else np.r_[want, np.zeros(size - 50, int)]
+        np.testing.assert_array_equal(np.asarray(ft(jnp.asarray(m), size)), want)
+
+
 # ---------------------------------------------------------- the impulse solver
 @pytest.fixture(scope="module")
 def spheres():

@@ -1,4 +1,4 @@
-"""``python -m jaxpba.bench contact [--peers] [--quick] [--tower-seconds 2] [--pour]``
+"""``python -m jaxpba.bench contact [--peers] [--quick] [--tower-seconds 2] [--pour] [--cases drop,tower,...]``
 
 Body-body contact (:class:`jaxpba.rigid.BodyContact`, implicit-midpoint step, float32,
 dt = 1e-3), one record per case:
@@ -11,9 +11,14 @@ dt = 1e-3), one record per case:
 * ``tower10``: 10 cubes of 0.2 m stacked face to face, ``--tower-seconds`` (2 s);
   ``top_drift_mm``: how far the top cube's centre moved.
 * ``pyramid15``: 15 cubes of 0.2 m in a 5-4-3-2-1 wall, 2 s; ``max_drift_mm``.
-* ``pour1000`` (with ``--pour``): 1,000 boxes with random orientations poured from a
-  10 x 10 x 10 lattice onto the ground into a pile, 3 s; ``max_speed_ratio`` against
-  the fall speed from the highest release point, ``final_max_speed``.
+* ``pour1000`` (with ``--pour``; ``--pour-seconds``, 3 s): 1,000 boxes 0.2 x 0.3 x 0.4 m
+  with random orientations poured from a 10 x 10 x 10 lattice (release heights 1 to
+  7.3 m) onto the ground into a pile; speeds sampled every 10 steps;
+  ``max_speed_ratio``: the largest speed of any body divided by the fall speed from the
+  highest release point (<= 1: nothing gains energy); ``max_speed_over_own_fall``: the
+  same against each body's own free fall to y = 0 (may exceed 1 where a body is knocked
+  by a faster one); ``at_rest``: no body faster than ``rest_speed`` over the last 0.2 s;
+  ``overflow`` (0: no contact missed) at the end. Timed from one run, compiled ahead.
 
 Each record has ``body_steps_per_s`` (bodies x steps / best wall time of the jitted
 rollout) and ``compile_s``. With ``--peers``, if MuJoCo MJX imports, the same drop and
@@ -114,7 +119,15 @@ def pyramid(base=5, seconds=2.0):
             "body_steps_per_s": n * steps / wall, "max_drift_mm": 1e3 * float(drift.max())}
 
 
-def pour(n=1000, seconds=3.0):
+REST_SPEED = 0.05     # [m/s]: "at rest" when no body is faster at the end
+
+
+def pour(n=1000, seconds=3.0, window=160):
+    """1,000 boxes (0.2 x 0.3 x 0.4 m, random orientations) poured from a 10 x 10 x 10
+    lattice (0.7 m spacing, lowest centres at 1 m) into a pile. The speed of every body
+    is sampled every 10 steps. One timed run (compiled ahead of time, so the rollout
+    runs once: about 3 s x 1,000 steps/s of simulated time at ~0.1 s per step here)."""
+    import time
     from .. import rigid as rb
     rng = np.random.default_rng(0)
     side = int(round(n ** (1 / 3)))
@@ -124,15 +137,40 @@ def pour(n=1000, seconds=3.0):
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     bodies = [rb.box((0.2, 0.3, 0.4), density=500.0)] * n
-    scene = _scene(bodies, restitution=0.0, friction=0.5, pair_capacity=8 * n, contact_capacity=32 * n)
+    # a pile ~6.5 m across puts ~85 bodies in one slab of the sweep axis: window 160
+    scene = _scene(bodies, restitution=0.0, friction=0.5, pair_capacity=8 * n, contact_capacity=32 * n,
+                   window=window)
     steps = int(round(seconds / DT))
-    compile_s, wall, (xs, vmax), final = _time("pour", scene, scene.initial_state(x=x, q=q), steps, 50, repeats=1)
+    every = 10
+    s0 = scene.initial_state(x=x, q=q)
+    speed = lambda s: jnp.sqrt(jnp.sum((s.P / scene.mass[:, None]) ** 2, -1))
+    save = lambda s: (speed(s), s.x[:, 1])
+
+    def run(sc, s):
+        tr = simulate(sc, s, jnp.asarray(DT, jnp.float32), steps, save_every=every, save=save)
+        return tr.frames, tr.final
+    log(f"contact: pour ({n} bodies, {steps} steps, one run)")
+    t0 = time.perf_counter()
+    f = jax.jit(run).lower(scene, s0).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    (sp, ys), final = jax.block_until_ready(f(scene, s0))
+    wall = time.perf_counter() - t0
+    sp, ys = np.asarray(sp), np.asarray(ys)          # (frames, B) [m/s], [m]
     fall = math.sqrt(2 * G * float(x[:, 1].max()))
+    own = np.sqrt(2 * G * x[:, 1])                   # each body's free fall from its release to y = 0
     rep = scene.contact.report(scene, final)
-    return {"case": f"pour{n}", "bodies": n, "steps": steps, "dt": DT, "wall_s": wall, "compile_s": compile_s,
-            "body_steps_per_s": n * steps / wall, "max_speed_ratio": float(np.max(np.asarray(vmax))) / fall,
-            "final_max_speed": float(np.asarray(vmax)[-1]), "overflow": rep["overflow"],
-            "min_height_m": float(np.asarray(final.x[:, 1]).min())}
+    last = sp[-(int(0.2 / (DT * every))):]            # the last 0.2 s
+    return {"case": f"pour{n}", "bodies": n, "steps": steps, "dt": DT, "seconds": seconds, "wall_s": wall,
+            "compile_s": compile_s, "body_steps_per_s": n * steps / wall,
+            "max_speed_ratio": float(sp.max()) / fall,
+            "max_speed_over_own_fall": float((sp.max(0) / own).max()),
+            "final_max_speed": float(sp[-1].max()), "final_mean_speed": float(sp[-1].mean()),
+            "last_0.2s_max_speed": float(last.max()),
+            "at_rest": bool(last.max() < REST_SPEED), "rest_speed": REST_SPEED,
+            "overflow": rep["overflow"], "pairs": rep["pairs"], "contacts": rep["contacts"],
+            "window": window, "min_height_m": float(ys[-1].min()), "max_height_m": float(ys[-1].max()),
+            "min_gap_m": rep["min_gap"]}
 
 
 def _mjx():
@@ -173,12 +211,21 @@ def main(argv):
     ap.add_argument("--quick", action="store_true", help="256 boxes, 1 s tower")
     ap.add_argument("--tower-seconds", type=float, default=2.0)
     ap.add_argument("--pour", action="store_true", help="also pour 1,000 boxes into a pile (slow)")
+    ap.add_argument("--pour-seconds", type=float, default=3.0)
+    ap.add_argument("--cases", default="drop,tower,pyramid",
+                    help="comma-separated subset of drop,tower,pyramid,pour (default: all but pour)")
     a = ap.parse_args(argv)
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    bad = sorted(set(cases) - {"drop", "tower", "pyramid", "pour"})
+    if bad:
+        ap.error(f"--cases: unknown {', '.join(bad)}")
+    if a.pour and "pour" not in cases:
+        cases.append("pour")
     n = 256 if a.quick else 1024
     ts = 1.0 if a.quick else a.tower_seconds
-    recs = [drop(n, 1000), tower(10, ts), pyramid(5, 1.0 if a.quick else 2.0)]
-    if a.pour:
-        recs.append(pour(1000))
+    run = {"drop": lambda: drop(n, 1000), "tower": lambda: tower(10, ts),
+           "pyramid": lambda: pyramid(5, 1.0 if a.quick else 2.0), "pour": lambda: pour(1000, a.pour_seconds)}
+    recs = [run[c]() for c in cases]
     if a.peers:
         mod, why = _mjx()
         for r in recs:

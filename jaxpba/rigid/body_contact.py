@@ -443,8 +443,9 @@ class BodyContact(MaterialFields):
         Iinv = Iinv.at[B].set(0.0)
         minv = minv.at[B].set(0.0)
         gap = ct.gap
-        vrel0 = v[ct.a] + jnp.cross(w[ct.a], ct.ra) - v[ct.b] - jnp.cross(w[ct.b], ct.rb)
-        vn0 = jnp.sum(vrel0 * ct.n, -1)
+        vT, wT = v.T, w.T                 # by component (see _pgs)
+        vrel0 = vT[:, ct.a] + _cross3(wT[:, ct.a], ct.ra.T) - vT[:, ct.b] - _cross3(wT[:, ct.b], ct.rb.T)
+        vn0 = _dot3(vrel0, ct.n.T)
         e, vthr = (jnp.asarray(x, dtype) for x in (self.restitution, self.bounce_speed))
         target = jnp.where(gap > 0, -gap / dt, 0.0)
         bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
