@@ -125,8 +125,8 @@ REST_SPEED = 0.05     # [m/s]: "at rest" when no body is faster at the end
 def pour(n=1000, seconds=3.0, window=160):
     """1,000 boxes (0.2 x 0.3 x 0.4 m, random orientations) poured from a 10 x 10 x 10
     lattice (0.7 m spacing, lowest centres at 1 m) into a pile. The speed of every body
-    is sampled every 10 steps. One timed run (compiled ahead of time, so the rollout
-    runs once: about 3 s x 1,000 steps/s of simulated time at ~0.1 s per step here)."""
+    is sampled every 10 steps. One timed run, compiled ahead of time, so the 3,000-step
+    rollout runs once (best-of-n timing would run it n + 1 times)."""
     import time
     from .. import rigid as rb
     rng = np.random.default_rng(0)
