@@ -58,7 +58,7 @@ from .forces import Gravity, LinearDrag
 from .lattice import LatticeSprings, _slices, family_shape
 from .scene import ParticleState, Scene
 from .simulate import Trajectory, check_count, check_dt, scan_frames, simulate as _simulate
-from .springs import per_length
+from .springs import per_length, spring_beta
 
 __all__ = ["stack", "unstack", "member", "size", "in_axes", "vmap", "simulate", "fit", "shard", "make_mesh",
            "batch_last_supported", "layout_for", "EnsembleTrajectory", "LayoutFallbackWarning"]
@@ -268,8 +268,8 @@ class _BatchLastSystem:
 
     Lattice springs run as one stencil per offset family on a zero halo of width D (the
     largest offset) around the (nx, ny) grid: the spring law in the form
-    ``f_p = w d``, ``w = (k (l - r) l + c (dv . d)) / l^2`` (:func:`jaxpba.springs.spring_law`
-    with ``n = d / l``; 0 where l = 0), ``k, c`` from :func:`jaxpba.springs.per_length`
+    ``f_p = w d``, ``w = k (1 - r / l) + c (dv . d) / l^2`` (:func:`jaxpba.springs.spring_beta`,
+    the law every spring kind shares; 0 where l = 0), ``k, c`` from :func:`jaxpba.springs.per_length`
     precomputed once and zero on the halo, so every spring's w is one elementwise pass over
     static slices and the force on each particle sums its families' p- and q-end terms
     from static slices of w: no reductions over the 3-vector axis, no scatters, no pads
@@ -324,15 +324,10 @@ class _BatchLastSystem:
         for (k, c, rest), (di, dj) in zip(fams, offsets):
             p, q = _slices((NX, NY), (di, dj))
             d = X[(slice(None),) + q] - X[(slice(None),) + p]
-            s = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-            pos = s > 0
-            ss = jnp.where(pos, s, 1.0)
-            l = jnp.sqrt(ss)
-            num = k.astype(x.dtype) * (l - rest.astype(x.dtype)) * l
-            if c is not None:
-                dv = V[(slice(None),) + q] - V[(slice(None),) + p]
-                num = num + c.astype(x.dtype) * (dv[0] * d[0] + dv[1] * d[1] + dv[2] * d[2])
-            w = jnp.where(pos, num / (l * l), 0.0)      # (nx + 2D - di, ny + 2D - |dj|, b); 0 on the halo
+            dv = None if c is None else V[(slice(None),) + q] - V[(slice(None),) + p]
+            # the one spring law (jaxpba.springs.spring_beta), component-first: f_p = w d
+            w = spring_beta(d, dv, k.astype(x.dtype), None if c is None else c.astype(x.dtype),
+                            rest.astype(x.dtype), axis=0)[0]   # (nx + 2D - di, ny + 2D - |dj|, b); 0 on the halo
             m = max(0, -dj)
             wp = w[D:D + nx, D - m:D - m + ny]                  # springs whose p end is the particle
             wq = w[D - di:D - di + nx, D - dj - m:D - dj - m + ny]   # ... whose q end is

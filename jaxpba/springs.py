@@ -92,6 +92,33 @@ def _tdot(a, t, axis=-1):
     return jnp.sum(a * t, axis=axis)
 
 
+def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
+    """The spring law's one scalar per spring, ``beta`` [N/m], with ``f_p = beta d``::
+
+        beta = k (1 - r u) + c (dv . d) u^2,   u = 1/|d|  (0 at |d| = 0, so f = 0 there)
+
+    ``k, c`` are the per-length stiffness and damping of :func:`per_length` (``c`` None:
+    undamped, no damping term traced). Every form of the law is built on this one
+    formula: :func:`spring_law_fused`'s value and tangent (through ``_law_terms``) and the
+    batch-last ensemble's stencil (component-first arrays, ``axis=0``).
+
+    Returns ``(beta, (l2, pos, u, ru, u2, wu2))``: the intermediates ``|d|^2``, ``|d| > 0``,
+    ``u``, ``r u``, ``u^2`` and ``(dv . d) u^2`` (None when undamped), each of the springs'
+    shape (``d`` without ``axis``).
+    """
+    l2 = _dot3(d, d, axis)
+    pos = l2 > 0
+    u = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l2, 1.0)), 0.0)
+    ru = rest * u
+    u2 = u * u
+    beta = k * (1.0 - ru)
+    wu2 = None
+    if c is not None:
+        wu2 = _dot3(dv, d, axis) * u2
+        beta = beta + c * wu2
+    return beta, (l2, pos, u, ru, u2, wu2)
+
+
 def _law_terms(d, dv, ks, kd, rest, axis=-1):
     """Per-spring scalars of the law written as ``f_p = beta d``.
 
@@ -105,23 +132,16 @@ def _law_terms(d, dv, ks, kd, rest, axis=-1):
     all 0 at l = 0 (the law's zero force there). Returns (beta, A, B, b_ks, b_kd, b_r)
     (B, b_kd None when kd is None), each of the springs' shape (``d`` without ``axis``).
     """
-    l2 = _dot3(d, d, axis)
-    pos = l2 > 0
-    u = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l2, 1.0)), 0.0)
     rpos = rest > 0
     kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
     k = ks * kr
-    ru = rest * u
-    u2 = u * u
-    beta = k * (1.0 - ru)
+    c = None if kd is None else kd * kr
+    beta, (l2, pos, u, ru, u2, wu2) = spring_beta(d, dv, k, c, rest, axis=axis)
     A = k * ru * u2
     bks = jnp.where(pos, kr * (1.0 - ru), 0.0)
     B = bkd = None
     kw = k
     if kd is not None:
-        c = kd * kr
-        wu2 = _dot3(dv, d, axis) * u2
-        beta = beta + c * wu2
         A = A - 2.0 * c * wu2 * u2
         B = c * u2
         bkd = kr * wu2
