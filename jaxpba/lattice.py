@@ -17,7 +17,7 @@ import numpy as np
 
 from . import struct, validate
 from .effects import Effect, Linearization
-from .springs import spring_law_fused, spring_pair_diag, spring_pair_energy, spring_pair_jvp
+from .springs import spring_law, spring_pair_diag, spring_pair_energy, spring_pair_jvp
 
 __all__ = ["LatticeSprings", "STRUCTURAL", "SHEAR", "BENDING"]
 
@@ -204,7 +204,7 @@ class LatticeSprings(Effect):
         for k, off in enumerate(self.offsets):
             p, q = _slices(self.shape, off)
             dv = _take(V, q) - _take(V, p) if self._damped(k) else None
-            fams.append(spring_law_fused(_take(X, q) - _take(X, p), dv, self.ks[k], self._kd(k), self.rest[k]))
+            fams.append(spring_law(_take(X, q) - _take(X, p), dv, self.ks[k], self._kd(k), self.rest[k]))
         return self._scatter(fams, -1.0)
 
     def energy(self, x, ctx=None):

@@ -26,7 +26,7 @@ import numpy as np
 from . import struct, validate
 from .effects import Effect, Linearization
 
-__all__ = ["safe_norm", "spring_law", "spring_law_fused", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
+__all__ = ["safe_norm", "spring_law", "spring_beta", "per_length", "spring_forces", "spring_energy", "Springs", "Anchors"]
 
 
 def safe_norm(d, axis=-1, keepdims=False):
@@ -51,32 +51,6 @@ def per_length(ks, kd, rest):
     return k, (None if kd is None else jnp.where(pos, kd / r, kd))
 
 
-def spring_law(d, dv, ks, kd, rest, *, axis: int = -1):
-    """Force on the first endpoint of each spring (the module docstring's law).
-
-    Args:
-      d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s] (unused when kd is None);
-      ks, kd, rest: (...) or broadcastable: stiffness [N] (N/m at rest 0), damping [N s]
-        (N s/m at rest 0) or None (no damping term is traced), rest length [m] (>= 0).
-      axis: the vector axis of ``d``/``dv`` (default last; the batch-last ensemble passes
-        the axis before its trailing member axis, and ks/kd/rest broadcast against ``d``
-        without that axis).
-    Returns:
-      (..., 3) f_p [N] (f_q = -f_p), the vector along ``axis``.
-    """
-    l = safe_norm(d, axis=axis)
-    le = jnp.expand_dims(l, axis)
-    n = jnp.where(le > 0, d / jnp.where(le > 0, le, 1.0), 0.0)
-    k, c = per_length(ks, kd, rest)
-    mag = k * (l - rest)
-    if c is not None:
-        mag = mag + c * jnp.sum(dv * n, axis=axis)
-    return jnp.expand_dims(mag, axis) * n
-
-
-spring_pair_forces = spring_law
-
-
 def _dot3(a, b, axis=-1):
     """(...) a . b over a vector axis of 3, as three products (an elementwise loop that
     XLA fuses with its neighbours, where a reduction would end the fusion)."""
@@ -99,7 +73,7 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
 
     ``k, c`` are the per-length stiffness and damping of :func:`per_length` (``c`` None:
     undamped, no damping term traced). Every form of the law is built on this one
-    formula: :func:`spring_law_fused`'s value and tangent (through ``_law_terms``) and the
+    formula: :func:`spring_law`'s value and tangent (through ``_law_terms``) and the
     batch-last ensemble's stencil (component-first arrays, ``axis=0``).
 
     Returns ``(beta, (l2, pos, u, ru, u2, wu2))``: the intermediates ``|d|^2``, ``|d| > 0``,
@@ -214,25 +188,37 @@ def _law_undamped_jvp(axis, primals, tangents):
 _law_undamped.defjvp(_law_undamped_jvp, symbolic_zeros=True)
 
 
-def spring_law_fused(d, dv, ks, kd, rest, *, axis: int = -1):
-    """:func:`spring_law` with a hand-written derivative rule.
+def spring_law(d, dv, ks, kd, rest, *, axis: int = -1):
+    """Force on the first endpoint of each spring (the module docstring's law): the one
+    spring law of the library, called by graph and lattice springs, anchors, rigid point
+    springs and particle-body coupling (the batch-last ensemble shares its
+    :func:`spring_beta`).
 
-    The same force, written ``f_p = beta d`` (see :func:`_law_terms`), as a
-    ``jax.custom_jvp`` whose tangent, linear in the tangents of ``d``, ``dv``, ``ks``,
-    ``kd`` and ``rest``, is the spring's exact Jacobian: ``df = beta dd + dbeta d``. JAX
-    transposes it for reverse mode, where it costs one 3-vector dot per spring
-    (``s = d . g``) instead of the several selects and reductions of the plain formula's
-    autodiff; forward mode and higher derivatives keep working (the rule is itself
-    differentiable). At l = 0 the force and all derivatives are 0, as for
-    :func:`spring_law`. Shapes as :func:`spring_law` (``axis``: the vector axis of ``d``,
-    ``dv`` and the result; ks, kd, rest broadcast against ``d`` without it); kd None:
-    undamped (dv unused).
+    Args:
+      d: (..., 3) x_q - x_p [m]; dv: (..., 3) v_q - v_p [m/s] (unused when kd is None);
+      ks, kd, rest: (...) or broadcastable: stiffness [N] (N/m at rest 0), damping [N s]
+        (N s/m at rest 0) or None (no damping term is traced), rest length [m] (>= 0).
+      axis: the vector axis of ``d``/``dv`` and the result (default last); ks, kd, rest
+        broadcast against ``d`` without that axis.
+    Returns:
+      (..., 3) f_p [N] (f_q = -f_p), the vector along ``axis``.
+
+    Written ``f_p = beta d`` (:func:`spring_beta`) as a ``jax.custom_jvp`` whose tangent,
+    linear in the tangents of ``d``, ``dv``, ``ks``, ``kd`` and ``rest``, is the spring's
+    exact Jacobian ``df = beta dd + dbeta d`` (see ``_law_terms``). JAX transposes it for
+    reverse mode, where it costs one 3-vector dot per spring instead of the several
+    selects and reductions of the plain formula's autodiff; forward mode and higher
+    derivatives keep working (the rule is itself differentiable). At l = 0 the force and
+    all derivatives are 0; NaN once ``|d|^2`` overflows, so blow-ups are seen.
     """
     axis = axis % d.ndim
     ks, rest = jnp.asarray(ks, d.dtype), jnp.asarray(rest, d.dtype)
     if kd is None:
         return _law_undamped(axis, d, ks, rest)
     return _law_damped(axis, d, dv, ks, jnp.asarray(kd, d.dtype), rest)
+
+
+spring_pair_forces = spring_law
 
 
 def spring_pair_energy(d, ks, rest):
@@ -355,7 +341,7 @@ class Springs(Effect):
 
     def force(self, x, v, t, ctx=None):
         i, j = self.i, self.j
-        fp = spring_law_fused(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd,
+        fp = spring_law(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd,
                               self.rest)
         return jnp.zeros_like(x).at[i].add(fp).at[j].add(-fp)
 

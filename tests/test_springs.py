@@ -8,6 +8,21 @@ import jaxpba as jp
 from jaxpba.springs import spring_energy, spring_forces, spring_law, spring_pair_forces, spring_pair_jvp
 
 
+def _plain_law(d, dv, ks, kd, rest, *, axis=-1):
+    """The course's strain-normalised damped spring written directly (unit direction n =
+    d / l, magnitude ks (l - r) / r + kd (dv . n) / r): the oracle that the library's
+    custom-JVP :func:`jaxpba.springs.spring_law` is checked against (value and autodiff)."""
+    from jaxpba.springs import per_length, safe_norm
+    l = safe_norm(d, axis=axis)
+    le = jnp.expand_dims(l, axis)
+    n = jnp.where(le > 0, d / jnp.where(le > 0, le, 1.0), 0.0)
+    k, c = per_length(ks, kd, rest)
+    mag = k * (l - rest)
+    if c is not None:
+        mag = mag + c * jnp.sum(dv * n, axis=axis)
+    return jnp.expand_dims(mag, axis) * n
+
+
 def _random_springs(seed=0, n=12, s=30):
     rng = np.random.default_rng(seed)
     x = rng.normal(size=(n, 3))
@@ -215,7 +230,6 @@ def _law_cases(seed=4, s=7):
 def test_fused_spring_law_derivatives(damped):
     """The custom-JVP law (forward and reverse mode, w.r.t. d, dv, ks, kd, rest) equals
     the plain formula's autodiff and central finite differences; at l = 0 it is finite."""
-    from jaxpba.springs import spring_law_fused
     prim = _law_cases()
     if not damped:
         prim = (prim[0], prim[1] * 0.0, prim[2], None, prim[4])
@@ -234,7 +248,7 @@ def test_fused_spring_law_derivatives(damped):
             return law(*full)
         return f
 
-    new, old = wrap(spring_law_fused), wrap(spring_law)
+    new, old = wrap(spring_law), wrap(_plain_law)
     p = tuple(prim[k] for k in idx)
     t = tuple(tan[k] for k in idx)
 
@@ -270,13 +284,12 @@ def test_fused_spring_law_derivatives(damped):
 
 def test_fused_spring_law_scalar_parameters():
     """Scalar ks/kd/rest broadcast over the springs; their cotangents are summed."""
-    from jaxpba.springs import spring_law_fused
     d, dv, _, _, _ = _law_cases(6)
     d = d[:-1]
     dv = dv[:-1]
     sc = (jnp.asarray(3.0), jnp.asarray(0.4), jnp.asarray(0.9))
-    g = jax.jit(lambda *a: (jax.grad(lambda *b: jnp.sum(spring_law_fused(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a),
-                            jax.grad(lambda *b: jnp.sum(spring_law(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a)))(*sc)
+    g = jax.jit(lambda *a: (jax.grad(lambda *b: jnp.sum(spring_law(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a),
+                            jax.grad(lambda *b: jnp.sum(_plain_law(d, dv, *b) ** 2), argnums=(0, 1, 2))(*a)))(*sc)
     for a, b in zip(*g):
         assert np.shape(a) == ()
         np.testing.assert_allclose(float(a), float(b), rtol=1e-10)
