@@ -13,3 +13,21 @@ if os.environ.get("JAXPBA_TEST_XLA_OPT") != "1" and "xla_backend_optimization_le
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+
+import builtins  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def no_tqdm(monkeypatch):
+    """Make ``import tqdm`` fail, so progress bars fall back to plain lines."""
+    real = builtins.__import__
+
+    def imp(name, *a, **kw):
+        if name.startswith("tqdm"):
+            raise ImportError(name)
+        return real(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", imp)

@@ -282,17 +282,8 @@ def test_second_fit_with_new_values_does_not_retrace(quick_problem):
     assert step.TRACE_COUNT[0] == n
 
 
-def test_progress_lines_without_tqdm(quick_problem, monkeypatch):
-    import builtins
+def test_progress_lines_without_tqdm(quick_problem, no_tqdm):
     import io
-    real = builtins.__import__
-
-    def no_tqdm(name, *a, **kw):
-        if name.startswith("tqdm"):
-            raise ImportError(name)
-        return real(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_tqdm)
     buf = io.StringIO()
     F.fit(quick_problem, optax.adam(0.1), 20, progress=True, out=buf)
     lines = buf.getvalue().splitlines()

@@ -1,6 +1,4 @@
 """simulate(progress=True): a bar moved from inside the compiled scan, compiled once."""
-import builtins
-
 import jax
 import jax.numpy as jnp
 import pytest
@@ -8,18 +6,6 @@ import pytest
 import jaxpba as jp
 from jaxpba import progress as P
 from jaxpba.simulate import _simulate_jit
-
-
-@pytest.fixture
-def no_tqdm(monkeypatch):
-    real = builtins.__import__
-
-    def imp(name, *a, **kw):
-        if name.startswith("tqdm"):
-            raise ImportError(name)
-        return real(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", imp)
 
 
 def _lines(capsys):

@@ -28,9 +28,11 @@ get ``mjx_body_steps_per_s`` and ``ratio`` (jaxpba / MJX); otherwise ``mjx`` say
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import math
 import os
+import sys
 from pathlib import Path
 
 import jax
@@ -176,7 +178,8 @@ def pour(n=1000, seconds=3.0, window=160):
 def _mjx():
     """The peer module (../shared/peers/bench_mjx.py) if MuJoCo MJX imports, else the reason."""
     try:
-        import mujoco.mjx  # noqa: F401
+        with contextlib.redirect_stdout(sys.stderr):   # its import prints; stdout is the JSON document
+            import mujoco.mjx  # noqa: F401
     except Exception as e:          # not installed here: say so, no ratio
         return None, f"mujoco.mjx not importable ({type(e).__name__}: {e})"
     here = Path(__file__).resolve()
@@ -186,7 +189,8 @@ def _mjx():
         if c.is_file():
             spec = importlib.util.spec_from_file_location("bench_mjx", c)
             mod = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(mod)
+            with contextlib.redirect_stdout(sys.stderr):
+                spec.loader.exec_module(mod)
             return mod, None
     return None, "bench_mjx.py not found (set JAXPBA_PEERS to its folder)"
 
@@ -195,10 +199,11 @@ def _peer(rec, mod, why):
     if mod is None:
         rec["mjx"] = why
         return rec
-    if rec["case"].startswith("drop"):
-        _, t, c, _ = mod.run(mod.DROP, rec["bodies"], rec["steps"])
-    else:
-        _, t, c, _ = mod.run(mod.stack_xml(rec["bodies"]), 0, rec["steps"])
+    with contextlib.redirect_stdout(sys.stderr):
+        if rec["case"].startswith("drop"):
+            _, t, c, _ = mod.run(mod.DROP, rec["bodies"], rec["steps"])
+        else:
+            _, t, c, _ = mod.run(mod.stack_xml(rec["bodies"]), 0, rec["steps"])
     rec["mjx_body_steps_per_s"] = rec["bodies"] * rec["steps"] / t
     rec["mjx_compile_s"] = c
     rec["ratio"] = rec["body_steps_per_s"] / rec["mjx_body_steps_per_s"]
