@@ -341,8 +341,7 @@ class Springs(Effect):
 
     def force(self, x, v, t, ctx=None):
         i, j = self.i, self.j
-        fp = spring_law(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd,
-                              self.rest)
+        fp = spring_law(x[j] - x[i], None if not self.damped else v[j] - v[i], self.ks, self._kd, self.rest)
         return jnp.zeros_like(x).at[i].add(fp).at[j].add(-fp)
 
     def energy(self, x, ctx=None):

@@ -68,8 +68,9 @@ def forward_jacobian(fun):
     to the arguments whose tangents are not (symbolically) zero is computed with one
     vectorised JVP per input component, and the output tangent is J dx.
 
-    For small, loop-heavy kernels (the impulse solver's Gauss-Seidel sweeps, the
-    sub-stepped midpoint rotation): reverse mode then transposes one small
+    For small, loop-heavy kernels (the sub-stepped midpoint rotation; tried on the
+    impulse solver's sweeps, where it removed few kernels and ran 3x slower, so not used
+    there): reverse mode then transposes one small
     matrix-vector product instead of the loops, so the backward program holds no loop
     of its own and stores no per-iteration residuals. The value and the derivative are
     those of ``fun`` (the derivative to round-off). ``fun`` must be free of batch axes
