@@ -149,8 +149,18 @@ def stack(members: Sequence[Any]):
                 raise ValueError(f"stack: member {k} leaf {name} is an integer (index) array that differs from "
                                  f"member 0's (first at flat index {bad}); index arrays are structure and must be "
                                  "equal across members")
-    return jax.tree_util.tree_map(
-        lambda *a: jnp.stack([jnp.asarray(x) for x in a]) if _batched(a[0]) else jnp.asarray(a[0]), *members)
+    traced = any(isinstance(a, jax.core.Tracer) for m in members for a in jax.tree_util.tree_leaves(m))
+
+    def stacked(*a):
+        if not _batched(a[0]):
+            return jnp.asarray(a[0])
+        if traced or not all(isinstance(x, (np.ndarray, jax.Array)) and not getattr(x, "weak_type", False)
+                             for x in a):
+            return jnp.stack([jnp.asarray(x) for x in a])
+        # concrete members: stack on the host, one transfer per leaf (jnp.stack of many
+        # arrays compiles a concatenation for every new member count and leaf shape)
+        return jnp.asarray(np.stack([np.asarray(x) for x in a]))
+    return jax.tree_util.tree_map(stacked, *members)
 
 
 def size(ensemble) -> int:
