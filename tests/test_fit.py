@@ -10,7 +10,7 @@ from jaxpba import fit as F
 from jaxpba import gradcheck
 
 TRUE_KS = (30.0, 60.0, 15.0, 15.0)   # structural x, structural z, shear, shear (shared)
-DT, STEPS, EVERY = 2e-3, 100, 10
+DT, STEPS, EVERY = 1.5e-3, 130, 10   # DT inside the true scene's stable step (1.89 ms)
 
 
 def small_cloth(ks):
@@ -22,7 +22,7 @@ def cloth_problem():
     true = small_cloth(TRUE_KS)
     v0 = np.random.default_rng(0).normal(size=(16, 3)) * 0.05
     target = jp.simulate(true, true.initial_state(v0), DT, STEPS, save_every=EVERY)
-    guess = small_cloth((75.0, 150.0, 40.0, 40.0))          # 2.5x off
+    guess = small_cloth((75.0, 120.0, 40.0, 40.0))          # 2-2.7x off, inside the stable step at DT
     return F.Problem.create(guess, guess.initial_state(v0),
                             {"ks": F.param(lambda sc, st: sc.effects[0].ks, F.positive(), share=(0, 1, 2, 2))},
                             loss=F.positions(target), dt=DT, steps=STEPS, save_every=EVERY)
