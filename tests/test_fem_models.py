@@ -210,6 +210,39 @@ def test_analytic_projection(model):
 
 
 @jit
+def _closed_form_blocks(F, mu, lam, g, vol, mesh, mat, x, Fp_inv):
+    """Closed-form element blocks (projected, exact) against the same blocks from the
+    eigh projection / autodiff of the 9x9 Hessians, and the assembled closed-form K
+    against ``stiffness().assembled`` with plasticity: one compile."""
+    from jaxpba.fem import blocks
+    psi = materials.stable_neo_hookean
+    Hx = eigensystem.exact_hessian(psi, F, mu, lam)
+    out = [blocks.element_blocks(psi, F, mu, lam, g, vol, True), blocks.blocks_from_hessians(fem.project_psd(Hx), g, vol),
+           blocks.element_blocks(psi, F, mu, lam, g, vol, False), blocks.blocks_from_hessians(Hx, g, vol)]
+    K = fem.element_hessians(mesh, mat, x, Fp_inv, project=True)
+    Ka = fem.stiffness.assembled_stiffness(mesh, mat, x, Fp_inv, project=True)
+    return out, K.assembled(mesh.pattern).B, Ka.B
+
+
+def test_closed_form_blocks_equal_eigh_projection(tet):
+    rng = np.random.default_rng(4)
+    F = np.eye(3) + 0.4 * rng.normal(size=(12, 3, 3))
+    # rest (all singular values equal), a repeated pair, inverted, nearly flat
+    F[0], F[1], F[2], F[3] = np.eye(3), np.diag([1.3, 1.3, 0.8]), np.diag([1.0, 0.9, -0.4]), np.diag([1.2, 1.0, 1e-9])
+    g = jnp.asarray(rng.normal(size=(12, 4, 3)))
+    g = g.at[:, 0].set(-g[:, 1:].sum(1))                     # shape gradients sum to zero
+    mu, lam, vol = jnp.full(12, 1.0), jnp.full(12, 4.0), jnp.asarray(rng.uniform(0.5, 2.0, 12))
+    x = _perturbed(tet, 0.15)
+    Fp = jnp.asarray(np.eye(3) + 0.1 * rng.normal(size=(tet.num_elements, 3, 3)))
+    (bp, bp_ref, bx, bx_ref), B_ref, B = _closed_form_blocks(jnp.asarray(F), mu, lam, g, vol, tet,
+                                                              _mat("stable_neo_hookean"), x, jnp.linalg.inv(Fp))
+    scale = float(jnp.abs(bx_ref).max())
+    np.testing.assert_allclose(bp, bp_ref, atol=1e-9 * scale)
+    np.testing.assert_allclose(bx, bx_ref, atol=1e-9 * scale)
+    np.testing.assert_allclose(B, B_ref, atol=1e-9 * float(jnp.abs(B_ref).max()))
+
+
+@jit
 def _stiffness_products(mesh, mat, x, dx):
     """K, K dx, the autodiff Hessian-vector product, diag K, BCOO K dx and projected K
     (one compile instead of op-by-op dispatch)."""

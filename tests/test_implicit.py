@@ -80,6 +80,17 @@ def test_projected_stiffness_derivative_finite_at_repeated_eigenvalues(model, dt
     vg = jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1)), in_axes=(None, 0)))
     val, (gE, gx) = vg(jnp.asarray(1e3, dtype), xs)
     assert np.isfinite(np.asarray(gE)).all() and np.isfinite(np.asarray(gx)).all()
+    if model == "stable_neo_hookean":
+        # the closed-form assembled blocks (what implicit Euler's Newton uses) differentiate
+        # the same: finite, equal to the per-element Hessians' derivatives
+        def fa(E, x):
+            el = fem.Elastic.create(mesh, model=model, youngs=E, poisson=0.3, projected=True)
+            return jnp.sum(el.assembled_stiffness(x).matvec(w) * w)
+        vga = jax.jit(jax.vmap(jax.value_and_grad(fa, argnums=(0, 1)), in_axes=(None, 0)))
+        vala, (gEa, gxa) = vga(jnp.asarray(1e3, dtype), xs)
+        np.testing.assert_allclose(np.asarray(vala), np.asarray(val), rtol=1e-10)
+        np.testing.assert_allclose(np.asarray(gEa), np.asarray(gE), rtol=1e-8)
+        np.testing.assert_allclose(np.asarray(gxa), np.asarray(gx), rtol=1e-7, atol=1e-7 * float(np.abs(gx).max()))
     assert (np.asarray(val) > 0).all()                  # w^T K w of a PSD K, w generic
     if dtype == F64:                                    # K is linear in E (mu, lam proportional)
         np.testing.assert_allclose(np.asarray(gE), np.asarray(val) / 1e3, rtol=1e-8)

@@ -98,6 +98,8 @@ class Elastic(Effect):
     projected: bool = struct.static_field(default=True)
 
     conservative = True
+    #: the force depends on x only (implicit Euler's dissipation potential skips it)
+    velocity_independent = True
     label = "elastic"
 
     @classmethod
@@ -129,7 +131,12 @@ class Elastic(Effect):
     def linearize(self, x, v, t, ctx=None) -> Linearization:
         """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
         ``projected=False``, then the exact per-element Hessians)."""
-        return Linearization(K=self.stiffness(x).assembled(self.mesh.pattern), x=x)
+        return Linearization(K=self.assembled_stiffness(x), x=x)
+
+    def assembled_stiffness(self, x, *, project=None) -> _stiff.Stiffness:
+        """:meth:`stiffness` summed into the mesh's vertex-block pattern (for CG loops)."""
+        p = self.projected if project is None else project
+        return _stiff.assembled_stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p)
 
     # -- added for the implicit solver (feasibility filter) --
     def feasible_step(self, x, dx, ctx=None, *, keep=0.1, halvings=12):
@@ -240,7 +247,7 @@ class RayleighDamping(Effect):
             a = self.alpha.astype(x.dtype)
             m = self.mass[:, None].astype(x.dtype)
             return _Linearization(lambda dx, dv: -a * m * dv, lambda dt: jnp.broadcast_to(dt * a * m, x.shape))
-        return Linearization(K=self.elastic.stiffness(x).assembled(self.elastic.mesh.pattern), x=x, mass=self.mass if self.use_alpha else None, k_dx=0.0,
+        return Linearization(K=self.elastic.assembled_stiffness(x), x=x, mass=self.mass if self.use_alpha else None, k_dx=0.0,
                              k_dv=self.beta.astype(x.dtype), m_dv=self.alpha.astype(x.dtype))
 
     def stability_terms(self, ctx):

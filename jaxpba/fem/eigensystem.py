@@ -129,17 +129,65 @@ def fast_svd_rv(F, sweeps: int = 5):
     return U, s, V
 
 
+def _snh_sigma(s, mu, lam):
+    from .lame import snh_lame
+    ms, ls = snh_lame(mu, lam, 3)
+    alpha = 1.0 + 0.75 * ms / ls
+    Ic = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
+    J = s[0] * s[1] * s[2]
+    rest = 0.5 * ls * (1.0 - alpha) ** 2 - 0.5 * ms * jnp.log(4.0)
+    return 0.5 * ms * (Ic - 3.0) + 0.5 * ls * (J - alpha) ** 2 - 0.5 * ms * jnp.log1p(Ic) - rest
+
+
+def _nh_sigma(s, mu, lam):
+    from .materials import _safe_log
+    Ic = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
+    logJ = _safe_log(s[0] * s[1] * s[2])
+    return 0.5 * mu * (Ic - 3.0) - mu * logJ + 0.5 * lam * logJ ** 2
+
+
+def _stvk_sigma(s, mu, lam):
+    e = [0.5 * (si * si - 1.0) for si in s]
+    return mu * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) + 0.5 * lam * (e[0] + e[1] + e[2]) ** 2
+
+
+def _corot_sigma(s, mu, lam):
+    e = [si - 1.0 for si in s]
+    return mu * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) + 0.5 * lam * (e[0] + e[1] + e[2]) ** 2
+
+
+def _sigma_forms():
+    from . import materials as m
+    return {m.stable_neo_hookean: _snh_sigma, m.neo_hookean: _nh_sigma, m.stvk: _stvk_sigma,
+            m.corotated: _corot_sigma}
+
+
+def sigma_derivatives(psi, s, mu, lam):
+    """Gradient (E, d) and Hessian (E, d, d) of ``Psi(sigma) = psi(diag(sigma))`` at the
+    (E, d) signed singular values s. The library's 3D models use their closed form in
+    sigma (elementwise arithmetic on (E,) arrays, autodiff of scalar functions); others,
+    vmapped autodiff of psi on diagonal matrices (~10x slower on XLA CPU)."""
+    E, d = s.shape
+    form = _sigma_forms().get(psi) if d == 3 else None
+    if form is None:
+        def Psi(sig, m, l):
+            return psi(sig[:, None] * jnp.eye(d, dtype=sig.dtype), m, l)
+        return jax.vmap(jax.grad(Psi))(s, mu, lam), jax.vmap(jax.hessian(Psi))(s, mu, lam)
+    sl = tuple(s[:, k] for k in range(d))
+    grad = jax.grad(lambda *a: jnp.sum(form(a, mu, lam)), argnums=tuple(range(d)))
+    g = grad(*sl)
+    one, zero = jnp.ones_like(sl[0]), jnp.zeros_like(sl[0])
+    cols = [jax.jvp(grad, sl, tuple(one if i == k else zero for i in range(d)))[1] for k in range(d)]
+    A = jnp.stack([jnp.stack([cols[k][i] for k in range(d)], -1) for i in range(d)], -2)
+    return jnp.stack(g, -1), A
+
+
 def _eigensystem(psi, F, mu, lam):
     """Analytic eigenvectors (E, d^2, d^2) (columns) and eigenvalues (E, d^2) of
     d^2 psi / dF^2 at a batch (E, d, d) of F (unclamped)."""
     E, d, _ = F.shape
     U, s, V = fast_svd_rv(F)
-
-    def Psi(sig, m, l):
-        return psi(sig[:, None] * jnp.eye(d, dtype=sig.dtype), m, l)
-
-    g = jax.vmap(jax.grad(Psi))(s, mu, lam)                 # (E, d)
-    A = jax.vmap(jax.hessian(Psi))(s, mu, lam)              # (E, d, d)
+    g, A = sigma_derivatives(psi, s, mu, lam)               # (E, d), (E, d, d)
     wA, QA = jacobi_eigh(A, sweeps=5 if d == 3 else 1)
     # scaling modes: D_k = U diag(QA[:, :, k]) V^T
     modes, vals = [], []

@@ -23,7 +23,7 @@ from .energy import element_params
 from .eigensystem import projected_hessian
 from .materials import MODELS
 
-__all__ = ["Stiffness", "stiffness", "project_psd", "hessian_vector_product"]
+__all__ = ["Stiffness", "stiffness", "assembled_stiffness", "project_psd", "hessian_vector_product"]
 
 
 def project_psd(H):
@@ -66,10 +66,18 @@ class Stiffness:
         if pattern is None:
             return self
         d = self.dim
-        N, k = pattern.nbr.shape
         H4 = self.H.reshape(-1, d, d, d, d)
         T = jnp.einsum("eijkl,ebl->eijkb", H4, self.g)
-        Ke = jnp.einsum("eaj,eijkb->eabik", self.g, T).reshape(-1, d * d)     # (E (d+1)^2, d d)
+        Ke = jnp.einsum("eaj,eijkb->eabik", self.g, T)                  # (E, d+1, d+1, d, d)
+        return self.with_blocks(Ke, pattern)
+
+    def with_blocks(self, Ke, pattern) -> "Stiffness":
+        """This K's assembled form from its (E, d+1, d+1, d, d) element blocks
+        ``Ke[e, a, b]`` (the (a, b) vertex block of element e's matrix) summed into the
+        :class:`~jaxpba.fem.mesh.Pattern`."""
+        d = self.dim
+        N, k = pattern.nbr.shape
+        Ke = Ke.reshape(-1, d * d)
         B = jnp.zeros((N * k, d * d), Ke.dtype).at[pattern.slot].add(Ke)
         B = jnp.transpose(B.reshape(N, k, d, d), (0, 2, 1, 3)).reshape(N, d, k * d)
         return self.replace(nbr=pattern.nbr, B=B)
@@ -180,6 +188,29 @@ def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiff
     H = H * mesh.volume.astype(F.dtype)[:, None, None]
     return Stiffness(H=H, g=kinematics.shape_gradients(mesh.Dm_inv).astype(F.dtype),
                      elements=mesh.elements, num_vertices=mesh.num_vertices)
+
+
+def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiffness:
+    """:func:`stiffness` in its assembled form (``Stiffness.assembled(mesh.pattern)``;
+    unassembled where the mesh has no pattern). For tetrahedra of the isotropic models
+    the element blocks come in closed form from the analytic eigensystem
+    (:func:`jaxpba.fem.blocks.element_blocks`, equal to rounding, ~4x cheaper on XLA CPU);
+    the per-element ``H`` stays available (computed only where used)."""
+    K = stiffness(mesh, material, x, Fp_inv, project=project)
+    if mesh.pattern is None:
+        return K
+    if mesh.dim != 3 or material.model == "linear":
+        return K.assembled(mesh.pattern)
+    from .blocks import element_blocks
+    F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv)
+    g = K.g
+    if Fp_inv is not None:          # Fe = F Fp^-1 = sum_a x_a (Fp^-T g_a)^T
+        F = F @ Fp_inv
+        g = g @ Fp_inv.astype(g.dtype)
+    mu, lam = element_params(material, mesh.num_elements)
+    Ke = element_blocks(MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g,
+                        mesh.volume.astype(F.dtype), bool(project))
+    return K.with_blocks(Ke, mesh.pattern)
 
 
 def hessian_vector_product(mesh, material, x, dx, Fp_inv=None):

@@ -126,7 +126,10 @@ def _dissipation(system, x0, t1, dt, ctx, free):
         return None
     no_energy = [e for e in forcing if e.energy(x0, ctx) is None]
     f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in no_energy), z)
-    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing) if lin is not None]
+    # (effects whose force never depends on v, ``velocity_independent``, add nothing to
+    # df/dv: their linearisation, a whole FEM stiffness, is not built)
+    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing
+                            if not getattr(e, "velocity_independent", False)) if lin is not None]
 
     def phi(x):
         u = free * (x - x0)
