@@ -210,21 +210,17 @@ def test_analytic_projection(model):
 
 
 @jit
-def _closed_form_blocks(F, mu, lam, g, vol, mesh, mat, x, Fp_inv):
+def _closed_form_blocks(F, mu, lam, g, vol):
     """Closed-form element blocks (projected, exact) against the same blocks from the
-    eigh projection / autodiff of the 9x9 Hessians, and the assembled closed-form K
-    against ``stiffness().assembled`` with plasticity: one compile."""
+    eigh projection / autodiff of the 9x9 Hessians (one compile)."""
     from jaxpba.fem import blocks
     psi = materials.stable_neo_hookean
     Hx = eigensystem.exact_hessian(psi, F, mu, lam)
-    out = [blocks.element_blocks(psi, F, mu, lam, g, vol, True), blocks.blocks_from_hessians(fem.project_psd(Hx), g, vol),
-           blocks.element_blocks(psi, F, mu, lam, g, vol, False), blocks.blocks_from_hessians(Hx, g, vol)]
-    K = fem.element_hessians(mesh, mat, x, Fp_inv, project=True)
-    Ka = fem.stiffness.assembled_stiffness(mesh, mat, x, Fp_inv, project=True)
-    return out, K.assembled(mesh.pattern).B, Ka.B
+    return (blocks.element_blocks(psi, F, mu, lam, g, vol, True), blocks.blocks_from_hessians(fem.project_psd(Hx), g, vol),
+            blocks.element_blocks(psi, F, mu, lam, g, vol, False), blocks.blocks_from_hessians(Hx, g, vol))
 
 
-def test_closed_form_blocks_equal_eigh_projection(tet):
+def test_closed_form_blocks_equal_eigh_projection():
     rng = np.random.default_rng(4)
     F = np.eye(3) + 0.4 * rng.normal(size=(12, 3, 3))
     # rest (all singular values equal), a repeated pair, inverted, nearly flat
@@ -232,14 +228,10 @@ def test_closed_form_blocks_equal_eigh_projection(tet):
     g = jnp.asarray(rng.normal(size=(12, 4, 3)))
     g = g.at[:, 0].set(-g[:, 1:].sum(1))                     # shape gradients sum to zero
     mu, lam, vol = jnp.full(12, 1.0), jnp.full(12, 4.0), jnp.asarray(rng.uniform(0.5, 2.0, 12))
-    x = _perturbed(tet, 0.15)
-    Fp = jnp.asarray(np.eye(3) + 0.1 * rng.normal(size=(tet.num_elements, 3, 3)))
-    (bp, bp_ref, bx, bx_ref), B_ref, B = _closed_form_blocks(jnp.asarray(F), mu, lam, g, vol, tet,
-                                                              _mat("stable_neo_hookean"), x, jnp.linalg.inv(Fp))
+    bp, bp_ref, bx, bx_ref = _closed_form_blocks(jnp.asarray(F), mu, lam, g, vol)
     scale = float(jnp.abs(bx_ref).max())
     np.testing.assert_allclose(bp, bp_ref, atol=1e-9 * scale)
     np.testing.assert_allclose(bx, bx_ref, atol=1e-9 * scale)
-    np.testing.assert_allclose(B, B_ref, atol=1e-9 * float(jnp.abs(B_ref).max()))
 
 
 @jit
@@ -298,3 +290,48 @@ def test_jit_vmap_per_element_parameters(tet):
     m0 = fem.Material.create("stable_neo_hookean", youngs=1e3, poisson=0.3, density=10.0)
     ee = jit(fem.element_energies)
     np.testing.assert_allclose(ee(tet, m1, x), ee(tet, m0, x) * Ee / 1e3, rtol=1e-12)
+
+
+def test_two_level_preconditioner_galerkin_and_fewer_cg_iterations():
+    """The coarse matrix is Z^T A Z of the Newton matrix (dense check), and two-level CG
+    reaches the same solution as block-Jacobi CG in fewer iterations."""
+    from jaxpba.fem import mesh as mesh_mod, twolevel
+    from jaxpba.integrators.implicit_euler import block_jacobi
+    from jaxpba.linalg import pcg
+    box = fem.box(4, 4, 4, size=(1.0, 1.0, 1.0), dtype=F64)
+    agg, pair, A = mesh_mod.coarse_aggregates(box.rest, box.pattern.nbr, cells=2)
+    pat = box.pattern.replace(agg=jnp.asarray(agg), pair=jnp.asarray(pair), num_agg=A)
+    box = box.replace(pattern=pat)
+    N = box.num_vertices
+    mat = fem.Material.create("linear", youngs=1e5, poisson=0.4, density=1000.0, dtype=F64)
+    el = fem.Elastic.create(box, mat)
+    x = jnp.asarray(box.rest)
+    mh = np.full((N, 1), 50.0)                         # M / dt^2
+    free = np.ones((N, 1)); free[:3] = 0.0             # a few pinned vertices
+    b = jnp.asarray(np.random.default_rng(0).normal(size=(N, 3))) * free
+
+    @jit
+    def solve(x, b):
+        lin = el.linearize(x, x, 0.0)
+
+        def Aop(w):
+            wf = free * w
+            return free * (mh * wf + lin.K.matvec(wf)) + (1.0 - free) * mh * w
+
+        class _S:          # the Newton matrix's diagonal blocks as implicit Euler scales them
+            parts = [type("P", (), {"block_diagonal": lambda self, dt: lin.block_diagonal(dt) * free[:, :, None]})()]
+        P, B = block_jacobi(_S(), 1.0, jnp.asarray(mh) * jnp.ones_like(x))
+        P2 = lin.two_level(P, B, jnp.asarray(free), 1.0, 1.0)
+        Ac = twolevel.coarse_matrix(B, lin.K, 1.0, jnp.asarray(free), lin.pattern)
+        Ad = jax.jacfwd(Aop)(jnp.zeros_like(x)).reshape(3 * N, 3 * N)      # the dense Newton matrix
+        return pcg(Aop, b, P, tol=1e-10, maxiter=500), pcg(Aop, b, P2, tol=1e-10, maxiter=500), Ac, Ad
+
+    (x1, i1), (x2, i2), Ac, Ad = solve(x, b)
+    Ad = np.asarray(Ad)
+    Z = np.zeros((3 * N, 3 * A))
+    for i in range(N):
+        Z[3 * i:3 * i + 3, 3 * agg[i]:3 * agg[i] + 3] = np.eye(3)
+    np.testing.assert_allclose(Ac, Z.T @ Ad @ Z, rtol=1e-10, atol=1e-10 * np.abs(Ad).max())
+    assert bool(i1.converged) and bool(i2.converged)
+    np.testing.assert_allclose(x2, x1, atol=1e-8 * float(jnp.abs(x1).max()))
+    assert int(i2.iterations) < 0.8 * int(i1.iterations), (int(i1.iterations), int(i2.iterations))

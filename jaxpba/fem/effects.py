@@ -52,6 +52,7 @@ class Linearization(_Linearization):
     k_dx: Any = 1.0           # coefficient of K dx in -df
     k_dv: Any = 0.0           # coefficient of K dv in -df
     m_dv: Any = 0.0           # coefficient of M dv in -df
+    pattern: Any = None       # the mesh's Pattern where it has a coarse space (two_level)
 
     def jvp(self, dx, dv):
         """The linearised force change (N, 3) for position/velocity changes (N, 3)."""
@@ -68,6 +69,20 @@ class Linearization(_Linearization):
         if self.mass is not None:
             out = out + dt * self.m_dv * self.mass[:, None].astype(self.x.dtype)
         return out
+
+    # -- added for the implicit solver (two-level preconditioner) --
+    def two_level(self, smoother, blocks, free, h2, dt):
+        """The two-level preconditioner (:mod:`jaxpba.fem.twolevel`) of the Newton matrix
+        with vertex blocks ``blocks`` (N, 3, 3) on the diagonal (all effects) and this
+        stiffness off it (scaled ``(dt^2 k_dx + dt k_dv) / h2``, masked by ``free``
+        (N, 1)), around ``smoother``; None without a coarse space."""
+        p = self.pattern
+        if p is None or p.agg is None or self.K.B is None or self.K.dim != 3:
+            return None
+        from . import twolevel
+        coef = (dt * dt * self.k_dx + dt * self.k_dv) / h2
+        Ac = twolevel.coarse_matrix(blocks, self.K, coef, free.astype(blocks.dtype), p)
+        return twolevel.two_level(smoother, Ac, p)
 
     # -- added for the implicit solver (3x3 block Jacobi) --
     def block_diagonal(self, dt):
@@ -131,7 +146,7 @@ class Elastic(Effect):
     def linearize(self, x, v, t, ctx=None) -> Linearization:
         """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
         ``projected=False``, then the exact per-element Hessians)."""
-        return Linearization(K=self.assembled_stiffness(x), x=x)
+        return Linearization(K=self.assembled_stiffness(x), x=x, pattern=self.mesh.pattern)
 
     def assembled_stiffness(self, x, *, project=None) -> _stiff.Stiffness:
         """:meth:`stiffness` summed into the mesh's vertex-block pattern (for CG loops)."""

@@ -25,7 +25,7 @@ import numpy as np
 from .. import struct, validate
 from . import kinematics
 
-__all__ = ["Mesh", "Pattern", "stiffness_pattern", "rectangle", "box", "beam", "read_mesh", "from_meshio"]
+__all__ = ["Mesh", "Pattern", "stiffness_pattern", "coarse_aggregates", "rectangle", "box", "beam", "read_mesh", "from_meshio"]
 
 
 @struct.dataclass
@@ -43,10 +43,41 @@ class Pattern:
 
     nbr: jnp.ndarray
     slot: jnp.ndarray
+    #: optional coarse space (:func:`coarse_aggregates`): (N,) aggregate of each vertex,
+    #: (N k,) aggregate pair ``agg[i] * A + agg[nbr[i, p]]`` of each block, A (static)
+    agg: Optional[jnp.ndarray] = None
+    pair: Optional[jnp.ndarray] = None
+    num_agg: int = struct.static_field(default=0)
 
 
-def stiffness_pattern(elements, num_vertices: int) -> Pattern:
-    """The :class:`Pattern` of (E, d+1) integer elements on N vertices (numpy, host side)."""
+#: meshes with at least this many vertices get a coarse space (two-level CG preconditioner)
+COARSE_MIN_VERTICES = 1000
+
+
+def coarse_aggregates(rest, nbr, cells: Optional[int] = None):
+    """Host-side vertex aggregates for the two-level preconditioner
+    (:mod:`jaxpba.fem.twolevel`): a regular grid of ``cells`` per axis (default
+    ``clip(round(N^(1/3) / 4), 2, 3)``: at most 81 coarse unknowns; LAPACK's Cholesky
+    turns ~200 times slower past ~128 on a loaded CPU) over the rest bounding box, empty
+    cells dropped.
+    Returns (agg (N,), pair (N k,), A) as numpy arrays and the aggregate count."""
+    X = np.asarray(rest, np.float64)
+    N, d = X.shape
+    m = int(np.clip(round(N ** (1.0 / 3.0) / 4.0), 2, 3)) if cells is None else int(cells)
+    lo, hi = X.min(0), X.max(0)
+    cell = np.minimum((m * (X - lo) / np.where(hi > lo, hi - lo, 1.0)).astype(np.int64), m - 1)
+    key = np.ravel_multi_index(tuple(cell.T), (m,) * d)
+    _, agg = np.unique(key, return_inverse=True)
+    A = int(agg.max()) + 1
+    nb = np.asarray(nbr)
+    pair = (agg[:, None] * A + agg[nb]).ravel()
+    return agg.astype(np.int32), pair.astype(np.int32), A
+
+
+def stiffness_pattern(elements, num_vertices: int, rest=None) -> Pattern:
+    """The :class:`Pattern` of (E, d+1) integer elements on N vertices (numpy, host side);
+    with a coarse space (:func:`coarse_aggregates`) when the (N, d) ``rest`` positions are
+    given and N >= ``COARSE_MIN_VERTICES``."""
     T = np.asarray(elements, np.int64)
     E, m = T.shape
     N = int(num_vertices)
@@ -64,7 +95,11 @@ def stiffness_pattern(elements, num_vertices: int) -> Pattern:
     nbr = np.tile(np.arange(N)[:, None], (1, k))
     nbr[ur, pos] = ucol
     slot = (ur * k + pos)[inv.ravel()]
-    return Pattern(nbr=jnp.asarray(nbr, jnp.int32), slot=jnp.asarray(slot, jnp.int32))
+    out = Pattern(nbr=jnp.asarray(nbr, jnp.int32), slot=jnp.asarray(slot, jnp.int32))
+    if rest is not None and N >= COARSE_MIN_VERTICES:
+        agg, pair, A = coarse_aggregates(rest, nbr)
+        out = out.replace(agg=jnp.asarray(agg), pair=jnp.asarray(pair), num_agg=A)
+    return out
 
 
 @struct.dataclass
@@ -152,7 +187,7 @@ class Mesh:
         Dm = kinematics.shape_matrices(Xj, Tj)
         Dm_inv = jnp.linalg.inv(Dm)
         vol = jnp.abs(jnp.linalg.det(Dm)) / math.factorial(d)
-        pattern = stiffness_pattern(T, Xj.shape[0])
+        pattern = stiffness_pattern(T, Xj.shape[0], None if traced else X)
         return cls(rest=Xj, elements=Tj, Dm_inv=Dm_inv, volume=vol, pattern=pattern)
 
     def embed(self, x3=None, z: float = 0.0) -> jnp.ndarray:

@@ -14,7 +14,8 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
   (PSD-projected per element / per spring), applied matrix-free in every CG product;
 * 3x3 block-Jacobi preconditioner (effects' ``block_diagonal(dt)`` where they give one,
-  else their ``diagonal(dt)``);
+  else their ``diagonal(dt)``), with a coarse correction around it where a linearisation
+  offers one (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
 * warm start from the predictor, inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
@@ -87,6 +88,17 @@ def block_jacobi(lin, dt, base):
         B = B + blk.astype(base.dtype)
     Binv = _inv3(B)
     return (lambda w: jnp.einsum("nij,nj->ni", Binv, w)), B
+
+
+def _two_level(lin, P, B, free, h2, dt):
+    """The first linearisation part's ``two_level(P, B, free, h2, dt)`` preconditioner
+    (a coarse correction around block Jacobi, e.g. :mod:`jaxpba.fem.twolevel`), else P."""
+    for p in getattr(lin, "parts", (lin,)):
+        tl = getattr(p, "two_level", None)
+        out = tl(P, B, free, h2, dt) if tl is not None else None
+        if out is not None:
+            return out
+    return P
 
 
 def _step_bound(system, ctx):
@@ -226,7 +238,7 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
             return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
         P, B = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
-        return A, P, rounding_floor(B, x, free)
+        return A, _two_level(lin, P, B, free, h2, dt), rounding_floor(B, x, free)
 
     pred_scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free),
                              jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
