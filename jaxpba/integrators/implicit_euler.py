@@ -14,7 +14,8 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
   (PSD-projected per element / per spring), applied matrix-free in every CG product;
 * 3x3 block-Jacobi preconditioner (effects' ``block_diagonal(dt)`` where they give one,
-  else their ``diagonal(dt)``);
+  else their ``diagonal(dt)``), with a coarse correction around it where a linearisation
+  offers one (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
 * warm start from the predictor, inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
@@ -89,6 +90,17 @@ def block_jacobi(lin, dt, base):
     return (lambda w: jnp.einsum("nij,nj->ni", Binv, w)), B
 
 
+def _two_level(lin, P, B, free, h2, dt):
+    """The first linearisation part's ``two_level(P, B, free, h2, dt)`` preconditioner
+    (a coarse correction around block Jacobi, e.g. :mod:`jaxpba.fem.twolevel`), else P."""
+    for p in getattr(lin, "parts", (lin,)):
+        tl = getattr(p, "two_level", None)
+        out = tl(P, B, free, h2, dt) if tl is not None else None
+        if out is not None:
+            return out
+    return P
+
+
 def _step_bound(system, ctx):
     effects = [e for e in system.effects if type(e).feasible_step is not Effect.feasible_step]
     if not effects:
@@ -126,7 +138,10 @@ def _dissipation(system, x0, t1, dt, ctx, free):
         return None
     no_energy = [e for e in forcing if e.energy(x0, ctx) is None]
     f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in no_energy), z)
-    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing) if lin is not None]
+    # (effects whose force never depends on v, ``velocity_independent``, add nothing to
+    # df/dv: their linearisation, a whole FEM stiffness, is not built)
+    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing
+                            if not getattr(e, "velocity_independent", False)) if lin is not None]
 
     def phi(x):
         u = free * (x - x0)
@@ -223,7 +238,7 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
             return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
         P, B = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
-        return A, P, rounding_floor(B, x, free)
+        return A, _two_level(lin, P, B, free, h2, dt), rounding_floor(B, x, free)
 
     pred_scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free),
                              jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
