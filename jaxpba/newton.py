@@ -33,19 +33,20 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
 
 The loop is a ``lax.while_loop`` of at most ``max_iters`` iterations: not reverse-mode
 differentiable by itself; callers differentiate the *solution* by the implicit function
-theorem (:func:`root` wraps :func:`minimize` in ``lax.custom_root``: one adjoint solve
-with the Jacobian at the converged point).
+theorem (:func:`root` wraps :func:`minimize` in a ``jax.custom_vjp``: one adjoint CG solve
+with the exact Jacobian at the converged point, one vjp of ``gradient`` there).
 """
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .linalg import pcg, solve_spd
+from .linalg import pcg
 
 __all__ = ["NewtonInfo", "minimize", "root", "check_settings"]
 
@@ -213,28 +214,66 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
                          converged=(gn <= thresh_of(sc)) | floored, fallback=nfb)
 
 
+def _hoist(fun, x):
+    """``(converted, consts)`` with ``fun(x) == converted(x, *consts)``: every value ``fun``
+    closes over (traced or not) becomes an explicit input, so that a ``custom_vjp`` can take
+    them as arguments (``jax.closure_convert`` leaves integer tracers closed over, which a
+    backward pass traced later no longer sees)."""
+    closed, out_shape = jax.make_jaxpr(fun, return_shape=True)(x)
+    out_tree = jax.tree_util.tree_structure(out_shape)
+    jaxpr = closed.jaxpr
+
+    def converted(y, *consts):
+        out = jax.core.eval_jaxpr(jaxpr, list(consts), *jax.tree_util.tree_leaves(y))
+        return jax.tree_util.tree_unflatten(out_tree, out)
+    return converted, tuple(closed.consts)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
+def _implicit_solve(solve_c, grad_c, prec_c, opts, x0, solve_consts, grad_consts, prec_consts):
+    return solve_c(x0, *solve_consts)
+
+
+def _implicit_solve_fwd(solve_c, grad_c, prec_c, opts, x0, solve_consts, grad_consts, prec_consts):
+    x, info = solve_c(x0, *solve_consts)
+    return (x, info), (x, grad_consts, prec_consts)
+
+
+def _implicit_solve_bwd(solve_c, grad_c, prec_c, opts, res, ct):
+    """Implicit function theorem: with ``g(x*, p) = 0``, the cotangent of p is
+    ``-(dg/dp)^T lam`` where ``(dg/dx)^T lam = xbar``: one CG solve whose products are
+    the vjp of g in x at x* (exact, not the projected Newton matrix), then one vjp in p.
+    The guess and the solver's other inputs get no cotangent (x* does not depend on them)."""
+    x, grad_consts, prec_consts = res
+    tol, maxiter = opts
+    P = None if prec_c is None else (lambda w: prec_c(w, *prec_consts))
+    _, vjp = jax.vjp(grad_c, x, *grad_consts)
+    lam, _ = pcg(lambda w: vjp(w)[0], ct[0], P, tol=tol, maxiter=maxiter)
+    cbar = vjp(-lam)[1:]
+    return None, None, tuple(cbar), None
+
+
+_implicit_solve.defvjp(_implicit_solve_fwd, _implicit_solve_bwd)
+
+
 def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Optional[Callable] = None,
          adjoint_tol=None, adjoint_maxiter: int = 1000, **kw):
-    """:func:`minimize`, differentiable by the implicit function theorem.
+    """:func:`minimize`, differentiable (reverse mode) by the implicit function theorem.
 
     ``gradient`` may close over traced parameters (material, masses, initial state);
-    derivatives of the solution with respect to them come from one linear solve with
-    the exact Jacobian ``dg/dx`` at the solution (CG through ``lax.custom_linear_solve``,
-    preconditioned by ``adjoint_precond``), never from the Newton iterations or the line
-    search. Returns ``(x, NewtonInfo)``.
+    the cotangents of them come from one adjoint CG solve with the exact Jacobian
+    ``dg/dx`` at the solution (its vjp, preconditioned by ``adjoint_precond``) and one vjp
+    of ``gradient`` in those parameters at the solution (a ``jax.custom_vjp``: the
+    backward pass traces ``gradient`` once more, never the Newton iterations, the line
+    search, ``linearize``, ``energy`` or ``scale``, whose inputs get no cotangent).
+    Forward mode (``jax.jvp``) through the solve is not defined. Returns ``(x, NewtonInfo)``.
     """
     dtype = x0.dtype
     tol = adjoint_tol if adjoint_tol is not None else (1e-12 if dtype == jnp.float64 else 1e-6)
-
-    def solve(f, guess):
-        x, info = minimize(f, linearize, guess, **kw)
-        # aux as floats: integer/bool aux outputs trip custom_root's JVP (float0 tangents)
-        return x, tuple(jnp.asarray(a, dtype) for a in info)
-
-    def tangent_solve(g, y):
-        return solve_spd(g, y, adjoint_precond, tol=tol, maxiter=adjoint_maxiter)[0]
-
-    x, aux = lax.custom_root(gradient, x0, solve, tangent_solve, has_aux=True)
-    aux = jax.lax.stop_gradient(aux)
-    return x, NewtonInfo(iterations=aux[0].astype(jnp.int32), cg_iterations=aux[1].astype(jnp.int32),
-                         residual=aux[2], converged=aux[3] > 0.5, fallback=aux[4].astype(jnp.int32))
+    solve_c, solve_consts = _hoist(lambda g: minimize(gradient, linearize, g, **kw), x0)
+    grad_c, grad_consts = _hoist(gradient, x0)
+    prec_c, prec_consts = (None, ()) if adjoint_precond is None else _hoist(adjoint_precond, x0)
+    sg = lax.stop_gradient
+    x, info = _implicit_solve(solve_c, grad_c, prec_c, (tol, adjoint_maxiter), sg(x0), sg(solve_consts),
+                              grad_consts, sg(prec_consts))
+    return x, jax.tree_util.tree_map(sg, info)
