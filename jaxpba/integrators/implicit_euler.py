@@ -30,9 +30,10 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
   the residual that rounding x leaves) with a Newton step of a few ulps of x
   (:mod:`jaxpba.newton`), the rule float32 meets on stiff springs.
 
-Gradients: the step's solution is differentiated by the implicit function theorem
-(``lax.custom_root``): one adjoint CG solve with the exact Jacobian at the converged
-solution, never through the Newton iterations. Each step's :class:`~jaxpba.newton.NewtonInfo`
+Gradients (reverse mode): the step's solution is differentiated by the implicit function
+theorem (:func:`jaxpba.newton.root`): one adjoint CG solve with the exact Jacobian at the
+converged solution and one vjp of the residual in the parameters there, never through
+the Newton iterations. Each step's :class:`~jaxpba.newton.NewtonInfo`
 comes back with :func:`jaxpba.simulate`'s trajectory (``traj.stats``). Pinned particles
 (``free == 0``) keep their velocity. Order 1; unconditionally stable.
 """
@@ -112,6 +113,14 @@ def _has_full_energy(system, x, v, t, ctx):
     return True
 
 
+def _reads_velocity(effect, x, t, ctx):
+    """False if ``effect.force(x, v, t, ctx)`` does not use v at all (static: from the
+    traced program of the force as a function of v; any use counts as a dependence)."""
+    jaxpr = jax.make_jaxpr(lambda v: effect.force(x, v, t, ctx))(jnp.zeros_like(x)).jaxpr
+    v = jaxpr.invars[0]
+    return any(v is a for eq in jaxpr.eqns for a in eq.invars) or any(v is a for a in jaxpr.outvars)
+
+
 def _dissipation(system, x0, t1, dt, ctx, free):
     """Potential of the velocity-dependent and energy-less forces, from their linearisation
     at (x0, v = 0): ``Phi(x) = -f0 . u - u . (df/dv) u / (2 dt)`` with ``u = x - x0``, where
@@ -126,7 +135,12 @@ def _dissipation(system, x0, t1, dt, ctx, free):
         return None
     no_energy = [e for e in forcing if e.energy(x0, ctx) is None]
     f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in no_energy), z)
-    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing) if lin is not None]
+    # only df/dv enters: effects whose force does not read v (elasticity, gravity) add
+    # nothing, and their linearisation (FEM: every element's projected Hessian) is not built
+    damped = [e for e in forcing if _reads_velocity(e, x0, t1, ctx)]
+    if not no_energy and not damped:
+        return None
+    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in damped) if lin is not None]
 
     def phi(x):
         u = free * (x - x0)
