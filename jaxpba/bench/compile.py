@@ -14,6 +14,11 @@ FEM beam rollout with Rayleigh damping < 10 s; implicit FEM rollout < 10 s; clot
 second, fresh process that finds the cache filled (the time a user pays when they
 start a new notebook kernel). ``--fast-compile`` also reports the same measurement in
 a fresh process under :func:`jaxpba.enable_fast_compile` (XLA CPU's loop emitters).
+
+With ``fem_implicit``, the run-time cost of its gradient is reported too
+(``implicit_rollout``, issue 11): forward against value-and-grad of the same beam over
+``--rollout-steps`` (100) implicit steps, wall and CPU, with the gradient against a
+central difference (goal: fwd+bwd <= 2x fwd).
 """
 from __future__ import annotations
 
@@ -32,6 +37,8 @@ from .common import log, report
 
 CASES = ("cloth_grad", "rigid_throw", "fem_rayleigh", "fem_implicit")
 BUDGET_S = {"cloth_grad": 5.0, "rigid_throw": 5.0, "fem_rayleigh": 10.0, "fem_implicit": 10.0}
+#: steps of the implicit FEM rollout whose fwd+bwd / fwd run-time ratio is reported (issue 11: <= 2)
+ROLLOUT_STEPS = 100
 
 
 def _cloth_grad():
@@ -67,7 +74,7 @@ def _rigid_throw():
     return loss, jax.value_and_grad(loss), (v0, scene)
 
 
-def _fem_beam(implicit: bool):
+def _fem_beam(implicit: bool, steps=None):
     import jaxpba as jp
     import jaxpba.fem as fem
     mesh = fem.beam(1, 1.0, 0.125)                 # 8 x 1 x 1 cells, 48 tetrahedra
@@ -80,7 +87,8 @@ def _fem_beam(implicit: bool):
         effects.append(fem.RayleighDamping.create(el, mass, alpha=2.0, beta=0.0))
     scene = jp.Scene.create(mesh.embed(), mass=mass, pinned=pinned, effects=effects)
     integ = "implicit_euler" if implicit else "symplectic_euler"
-    steps, dt = (10, 1e-2) if implicit else (200, 5e-4)
+    dt = 1e-2 if implicit else 5e-4
+    steps = steps or (10 if implicit else 200)
 
     def loss(E, scene):
         e = scene.effects[1]
@@ -130,6 +138,33 @@ def _timed_compile(fn, args):
             "total_cpu_s": c4 - c0, "hlo": hlo_counts(compiled)}
 
 
+def rollout_cost(steps: int = ROLLOUT_STEPS, repeats: int = 5) -> dict:
+    """Issue 11's rollout: run time of value-and-grad against the forward alone on the
+    implicit FEM beam of ``fem_implicit`` over ``steps`` steps (each compiled once, then
+    timed alternately; best of ``repeats``), wall and CPU seconds, the gradient and a
+    central difference of the loss (relative step 1e-3, float64)."""
+    fwd, vg, args = _fem_beam(True, steps)
+    f, g = jax.jit(fwd), jax.jit(vg)
+    jax.block_until_ready(f(*args))
+    _, grad = jax.block_until_ready(g(*args))
+    tf, tg, cf, cg = [], [], [], []
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(f(*args))
+        w1, c1 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(g(*args))
+        w2, c2 = time.perf_counter(), time.process_time()
+        tf.append(w1 - w0); tg.append(w2 - w1); cf.append(c1 - c0); cg.append(c2 - c1)
+    E, rest = args[0], args[1:]
+    h = 1e-3 * E
+    fd = (float(f(E + h, *rest)) - float(f(E - h, *rest))) / (2 * float(h))
+    grad = float(grad)
+    return {"steps": steps, "forward_s": min(tf), "fwd_bwd_s": min(tg), "ratio_fwd_bwd_vs_fwd": min(tg) / min(tf),
+            "forward_cpu_s": min(cf), "fwd_bwd_cpu_s": min(cg), "ratio_cpu": min(cg) / min(cf),
+            "grad": grad, "central_difference": fd, "grad_rel_error": abs(grad - fd) / abs(fd) if fd else None,
+            "grad_finite": bool(np.isfinite(grad))}
+
+
 def measure(case: str):
     fwd, vg, args = BUILDERS[case]()
     rec = {"case": case, "budget_value_and_grad_s": BUDGET_S[case]}
@@ -149,6 +184,8 @@ def main(argv=None):
                                                    "also measure a second process")
     ap.add_argument("--fast-compile", action="store_true",
                     help="also measure in a fresh process under jaxpba.enable_fast_compile()")
+    ap.add_argument("--rollout-steps", type=int, default=ROLLOUT_STEPS,
+                    help="with fem_implicit: also time fwd+bwd against fwd on a rollout of this many steps (0: skip)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child and args.fast_compile:
@@ -166,6 +203,12 @@ def main(argv=None):
     if args.child:
         return {"results": results}
     extra = {}
+    if "fem_implicit" in cases and args.rollout_steps > 0:
+        ro = rollout_cost(args.rollout_steps)
+        extra["implicit_rollout"] = ro
+        log("fem_implicit", f"{ro['steps']}-step rollout: fwd {1e3 * ro['forward_s']:.0f} ms, fwd+bwd "
+                            f"{1e3 * ro['fwd_bwd_s']:.0f} ms (x{ro['ratio_fwd_bwd_vs_fwd']:.2f} wall, "
+                            f"x{ro['ratio_cpu']:.2f} CPU); gradient vs central difference {ro['grad_rel_error']:.1e}")
     if args.cache:
         cmd = [sys.executable, "-m", "jaxpba.bench", "compile", "--cases", ",".join(cases), "--cache", args.cache,
                "--child"]
