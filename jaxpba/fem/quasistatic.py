@@ -88,7 +88,11 @@ def equilibrium(elastic, x0, *, pinned=None, f_ext=None, newton_iters=30, rtol=1
         return elastic.energy(x) - jnp.sum(fe * x) + 0.5 * regularization * jnp.sum(fr * (x - X0) ** 2)
 
     def gradient(x):
-        return fr * (-elastic.force(x, None, 0.0)[:, :d] - fe + regularization * (x - X0)) + (1.0 - fr) * (x - X0)
+        # the elastic force sees the pinned vertices at X0 (where Newton keeps them exactly),
+        # so free rows do not depend on pinned coordinates and dg/dx is symmetric, as the
+        # adjoint CG solve (with its transpose) needs; the residual's value is unchanged
+        xe = jnp.where(fr > 0, x, X0)
+        return fr * (-elastic.force(xe, None, 0.0)[:, :d] - fe + regularization * (x - X0)) + (1.0 - fr) * (x - X0)
 
     def linearize(x):
         K = elastic.stiffness(x)
