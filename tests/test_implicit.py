@@ -194,3 +194,46 @@ def test_implicit_rollout_gradient_matches_central_differences():
     fd = (np.asarray(vals[:2]) - np.asarray(vals[2:])) / (2 * np.asarray(h))
     assert np.isfinite(np.asarray(g)).all() and (np.abs(np.asarray(g)) > 0).all()
     np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+def test_damped_cloth_gradient_uses_the_transposed_jacobian():
+    """Spring damping along the current spring direction makes the step residual's dg/dx
+    unsymmetric: the adjoint must solve with its transpose. d(loss)/d(kd) through 10
+    implicit steps of a 4 x 4 damped cloth equals central differences (a solve with dg/dx
+    itself was off by a factor of ~3.6 here)."""
+    c = jp.cloth(4, ks=1e3, kd=0.5, dtype=np.float64)
+    integ = jp.ImplicitEuler(rtol=1e-11, cg_tol=1e-12)
+
+    def loss(kd):
+        sp = c.effects[0]
+        s = c.replace(effects=(sp.replace(kd=tuple(kd * jnp.ones_like(k) for k in sp.kd)),) + c.effects[1:])
+        tr = jp.simulate(s, s.initial_state(), 1e-2, 10, integrator=integ, save_every=10)
+        return jnp.mean(tr.final.x[:, 1]) + jnp.mean(tr.final.x[:, 0] ** 2), tr.stats.max_residual
+
+    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    (_, res), g = vg(jnp.asarray(0.5))
+    assert float(res) < 1e-8
+    h = 1e-3
+    fd = (float(vg(jnp.asarray(0.5 + h))[0][0]) - float(vg(jnp.asarray(0.5 - h))[0][0])) / (2 * h)
+    assert np.isfinite(float(g)) and abs(fd) > 1e-6
+    np.testing.assert_allclose(float(g), fd, rtol=1e-5)
+
+
+def test_dissipation_built_only_for_velocity_dependent_forces():
+    """The merit's dissipation potential needs only df/dv: elasticity and gravity (forces
+    that never read v) add none, so it is absent; damped springs add one, equal to
+    -u . (df/dv) u / (2 dt) for u = x - x0 (here df/dv from the exact jvp of the force)."""
+    from jaxpba.integrators.implicit_euler import _dissipation
+    mesh = fem.rectangle(2, 1, size=(0.4, 0.1), dtype=F64)
+    X = np.asarray(mesh.embed())
+    el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=2e3, poisson=0.3, density=50.0)
+    m = fem.lumped_mass(mesh, 50.0)
+    plain = jp.Scene.create(X, mass=m, effects=[el, jp.Gravity.create(dtype=np.float64)], dtype=np.float64)
+    free = jnp.ones((X.shape[0], 1), F64)
+    assert _dissipation(plain, jnp.asarray(X), 0.01, 0.01, plain.context(), free) is None
+    sp = jp.Springs.create([[0, 1], [1, 2]], positions=X, ks=20.0, kd=0.5)
+    damped = plain.replace(effects=plain.effects + (sp,))
+    phi = _dissipation(damped, jnp.asarray(X), 0.01, 0.01, damped.context(), free)
+    u = 1e-3 * jnp.asarray(np.random.default_rng(0).normal(size=X.shape))
+    dfdv_u = jax.jvp(lambda v: sp.force(jnp.asarray(X), v, 0.01), (jnp.zeros_like(u),), (u / 0.01,))[1]
+    np.testing.assert_allclose(float(phi(jnp.asarray(X) + u)), float(-0.5 * jnp.sum(u * dfdv_u)), rtol=1e-10)
