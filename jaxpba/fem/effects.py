@@ -113,8 +113,6 @@ class Elastic(Effect):
     projected: bool = struct.static_field(default=True)
 
     conservative = True
-    #: the force depends on x only (implicit Euler's dissipation potential skips it)
-    velocity_independent = True
     label = "elastic"
 
     @classmethod
