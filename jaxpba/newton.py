@@ -229,6 +229,10 @@ def _hoist(fun, x):
     return converted, tuple(closed.consts)
 
 
+#: an adjoint CG solve whose relative residual ends above this failed: its cotangents are NaN
+ADJOINT_FAIL = 1e-3
+
+
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
 def _implicit_solve(solve_c, grad_c, prec_c, opts, x0, solve_consts, grad_consts, prec_consts):
     return solve_c(x0, *solve_consts)
@@ -248,7 +252,12 @@ def _implicit_solve_bwd(solve_c, grad_c, prec_c, opts, res, ct):
     tol, maxiter = opts
     P = None if prec_c is None else (lambda w: prec_c(w, *prec_consts))
     _, vjp = jax.vjp(grad_c, x, *grad_consts)
-    lam, _ = pcg(lambda w: vjp(w)[0], ct[0], P, tol=tol, maxiter=maxiter)
+    lam, cg = pcg(lambda w: vjp(w)[0], ct[0], P, tol=tol, maxiter=maxiter)
+    # never a finite but wrong gradient: an adjoint solve that failed outright (relative
+    # residual above ADJOINT_FAIL, e.g. CG on a strongly unsymmetric damped Jacobian)
+    # poisons the cotangents with NaN; a solve that stalled just short of tol is kept
+    failed = ~(cg.residual <= jnp.maximum(ADJOINT_FAIL, tol))
+    lam = jnp.where(failed, jnp.nan, lam)
     cbar = vjp(-lam)[1:]
     return None, None, tuple(cbar), None
 
@@ -266,7 +275,9 @@ def root(gradient: Callable, linearize: Callable, x0, *, adjoint_precond: Option
     of ``gradient`` in those parameters at the solution (a ``jax.custom_vjp``: the
     backward pass traces ``gradient`` once more, never the Newton iterations, the line
     search, ``linearize``, ``energy`` or ``scale``, whose inputs get no cotangent).
-    Forward mode (``jax.jvp``) through the solve is not defined. Returns ``(x, NewtonInfo)``.
+    Forward mode (``jax.jvp``) through the solve is not defined. An adjoint solve that fails
+    outright (relative residual above ``ADJOINT_FAIL``) gives NaN cotangents, never a finite
+    but wrong gradient. Returns ``(x, NewtonInfo)``.
     """
     dtype = x0.dtype
     tol = adjoint_tol if adjoint_tol is not None else (1e-12 if dtype == jnp.float64 else 1e-6)

@@ -248,3 +248,22 @@ def test_dissipation_built_only_for_velocity_dependent_forces():
     u = 1e-3 * jnp.asarray(np.random.default_rng(0).normal(size=X.shape))
     dfdv_u = jax.jvp(lambda v: sp.force(jnp.asarray(X), v, 0.01), (jnp.zeros_like(u),), (u / 0.01,))[1]
     np.testing.assert_allclose(float(phi(jnp.asarray(X) + u)), float(-0.5 * jnp.sum(u * dfdv_u)), rtol=1e-10)
+
+
+def test_failed_adjoint_solve_gives_nan_not_a_wrong_gradient():
+    # x* = A^-1 (p b): the adjoint CG with one iteration (of a 6 x 6 SPD system) fails
+    # outright, and the gradient says so with NaN; with enough iterations it is exact
+    from jaxpba import newton
+    rng = np.random.default_rng(3)
+    Q = rng.normal(size=(6, 6))
+    A = jnp.asarray(Q @ Q.T + 0.1 * np.eye(6))
+    b = jnp.asarray(rng.normal(size=6))
+
+    def solve(p, maxiter):
+        x, _ = newton.root(lambda x: A @ x - p * b, lambda x: (lambda w: A @ w, None), jnp.zeros(6),
+                           rtol=1e-12, adjoint_maxiter=maxiter)
+        return jnp.sum(x)
+
+    exact = float(jnp.sum(jnp.linalg.solve(A, b)))
+    np.testing.assert_allclose(float(jax.grad(solve)(2.0, 100)), exact, rtol=1e-8)
+    assert np.isnan(float(jax.grad(solve)(2.0, 1)))
