@@ -18,9 +18,10 @@ import numpy as np
 from . import struct, validate
 from .fusion import stored
 from .effects import Effect, Linearization
-from .springs import spring_law, spring_pair_block, spring_pair_diag, spring_pair_energy, spring_pair_jvp
+from .springs import (spring_law, spring_pair_block, spring_pair_diag, spring_pair_energy, spring_pair_jvp,
+                      spring_pair_tension, spring_pair_tension_step)
 
-__all__ = ["LatticeSprings", "STRUCTURAL", "SHEAR", "BENDING"]
+__all__ = ["LatticeSprings", "LatticeLinearization", "row_layout", "assemble_row_blocks", "STRUCTURAL", "SHEAR", "BENDING"]
 
 STRUCTURAL = ((1, 0), (0, 1))
 SHEAR = ((1, 1), (1, -1))
@@ -218,28 +219,60 @@ class LatticeSprings(Effect):
             e = e + jnp.sum(spring_pair_energy(X[q] - X[p], self.ks[k], self.rest[k]))
         return e
 
-    def linearize(self, x, v, t, ctx=None):
-        """Projected (``project=True``) stiffness and damping of every family at (x, v)."""
+    def tension(self, x):
+        """Tuple (one per offset) of family-shaped elastic tensions ``k (l - r)`` [N] at x."""
+        X = self._grid(x)
+        return tuple(spring_pair_tension(X[q] - X[p], self.ks[k], self.rest[k])
+                     for k, (p, q) in enumerate(_slices(self.shape, off) for off in self.offsets))
+
+    def tension_force(self, x, tension):
+        """(N, 3) the forces of family tensions ``tension`` (a tuple like :meth:`tension`'s)
+        [N] along the springs at x: ``+tension n`` on each spring's p end, ``-tension n``
+        on its q end (the elastic force is ``tension_force(x, tension(x))``)."""
+        X = self._grid(x)
+        fams = []
+        for k, off in enumerate(self.offsets):
+            p, q = _slices(self.shape, off)
+            d = X[q] - X[p]
+            l = jnp.sqrt(jnp.sum(d * d, -1))
+            fams.append(jnp.where(l[..., None] > 0, d * (tension[k] / jnp.where(l > 0, l, 1.0))[..., None], 0.0))
+        return self._scatter(fams, -1.0)
+
+    def linearize(self, x, v, t, ctx=None, tension=None):
+        """Projected (``project=True``) stiffness and damping of every family at (x, v).
+
+        ``tension``: None, or a tuple like :meth:`tension`'s (the tensions a primal-dual
+        Newton iteration carries; their clamp at 0 replaces that of ``1 - r/l`` in the
+        transverse term, :func:`jaxpba.springs._transverse`)."""
         X = self._grid(x)
         sl = [_slices(self.shape, off) for off in self.offsets]
         D = [X[q] - X[p] for p, q in sl]
+        T = (None,) * len(sl) if tension is None else tuple(tension)
 
         def jvp(dx, dv):
             DX, DV = self._grid(dx), self._grid(dv)
             fams = [spring_pair_jvp(D[k], None, self.ks[k], self._kd(k), self.rest[k],
-                                    DX[q] - DX[p], DV[q] - DV[p] if self._damped(k) else None, self.project)
+                                    DX[q] - DX[p], DV[q] - DV[p] if self._damped(k) else None, self.project, T[k])
                     for k, (p, q) in enumerate(sl)]
             return self._scatter(fams, -1.0)
 
+        def blocks(dt):
+            return [spring_pair_block(D[k], self.ks[k], self._kd(k), self.rest[k], dt, T[k]) for k in range(len(sl))]
+
         def diagonal(dt):
-            fams = [spring_pair_diag(D[k], self.ks[k], self._kd(k), self.rest[k], dt) for k in range(len(sl))]
+            fams = [spring_pair_diag(D[k], self.ks[k], self._kd(k), self.rest[k], dt, T[k]) for k in range(len(sl))]
             return self._scatter(fams, 1.0)
 
         def block_diagonal(dt):
-            fams = [spring_pair_block(D[k], self.ks[k], self._kd(k), self.rest[k], dt) for k in range(len(sl))]
-            return self._scatter(fams, 1.0)
+            return self._scatter(blocks(dt), 1.0)
 
-        return Linearization(jvp, diagonal, block_diagonal)
+        def tension_step(dx):
+            DX = self._grid(dx)
+            return tuple(spring_pair_tension_step(D[k], self.ks[k], self.rest[k], DX[q] - DX[p])
+                         for k, (p, q) in enumerate(sl))
+
+        return LatticeLinearization(jvp, diagonal, block_diagonal, tension_step=tension_step,
+                                    spring_blocks=blocks, shape=self.shape, offsets=self.offsets)
 
     def stability_terms(self, ctx):
         """Host-side (k, c) (N,) per-particle Gershgorin bounds [N/m], [N s/m] (see Springs)."""
@@ -260,6 +293,81 @@ class LatticeSprings(Effect):
                 arr[q] += 2 * val
         return kr.ravel(), cr.ravel()
 
+
+
+class LatticeLinearization(Linearization):
+    """A lattice's linearisation with what a lattice-aware solver uses besides the
+    matrix-free product: ``spring_blocks(dt)`` (per offset, the family-shaped (..., 3, 3)
+    blocks ``K_s`` of ``dt^2 K + dt D``: ``+K_s`` on the (p, p) and (q, q) blocks of the
+    Newton matrix, ``-K_s`` on (p, q) and (q, p)), ``tension_step(dx)`` (the linearised
+    tensions after a step dx, :func:`jaxpba.springs.spring_pair_tension_step`), ``shape``
+    and ``offsets`` (static)."""
+
+    def __init__(self, jvp, diagonal, block_diagonal, *, tension_step, spring_blocks, shape, offsets):
+        super().__init__(jvp, diagonal, block_diagonal)
+        self.tension_step = tension_step
+        self.spring_blocks = spring_blocks
+        self.shape, self.offsets = shape, offsets
+
+
+def row_layout(shape, offsets):
+    """Static layout of a lattice's Newton matrix as a block-tridiagonal matrix.
+
+    Rows of the lattice are grouped ``G = max(1, max di)`` at a time (springs then join
+    only neighbouring groups); group ``s`` holds lattice rows ``s G .. s G + G - 1``
+    (padded past ``nx``), ``B = 3 G ny`` unknowns. Returns ``(S, B, loc)``: the number of
+    groups, the block size and, per particle (N,), its group and local index (two numpy
+    int arrays); particle ``(i, j)``'s component c is unknown ``3 loc + c`` of its group."""
+    nx, ny = shape
+    G = max(1, max(di for di, _ in offsets))
+    S = -(-nx // G)
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    grp = (i // G).ravel()
+    loc = ((i % G) * ny + j).ravel()
+    return S, 3 * G * ny, grp, loc
+
+
+def assemble_row_blocks(lin: LatticeLinearization, dt, free, diag_blocks, weight=1.0):
+    """(Dg, Of): the block-tridiagonal Newton matrix of a lattice (see :func:`row_layout`):
+    Dg (S, B, B) its diagonal blocks, Of (S, B, B) its sub-diagonal ones (``Of[s]`` couples
+    group s to group s - 1: the block (s, s - 1); ``Of[0] = 0``).
+
+    The matrix is ``diag_blocks`` (N, 3, 3) (inertia and every other effect's vertex
+    blocks) plus the lattice's springs (their blocks times ``weight``), masked by ``free`` (N,) (a pinned particle's rows
+    and columns hold only its ``diag_blocks``); padded rows hold the identity."""
+    S, B, grp, loc = row_layout(lin.shape, lin.offsets)
+    nx, ny = lin.shape
+    dtype = diag_blocks.dtype
+    e3 = np.arange(3)
+    # dense (S, B, B) arrays addressed flat: (group, row, col) -> group*B*B + row*B + col
+    def flat(g, r, c, ra, cb):
+        return (g[..., None, None] * B + 3 * r[..., None, None] + ra[:, None]) * B + 3 * c[..., None, None] + cb[None, :]
+
+    Dg = jnp.zeros((S * B * B,), dtype)
+    Of = jnp.zeros((S * B * B,), dtype)
+    pad = np.setdiff1d(np.arange(S * B), (grp[:, None] * B + 3 * loc[:, None] + e3).ravel())
+    Dg = Dg.at[pad * B + pad % B].set(1.0)
+    Dg = Dg.at[flat(grp, loc, loc, e3, e3).ravel()].add(diag_blocks.reshape(-1))
+    fr = free.reshape(nx, ny).astype(dtype)
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    for off, K in zip(lin.offsets, lin.spring_blocks(dt)):
+        p, q = _slices(lin.shape, off)
+        ip, iq = idx[p].ravel(), idx[q].ravel()
+        K = (weight * K.astype(dtype)).reshape(-1, 3, 3)
+        wp, wq = fr[p].reshape(-1), fr[q].reshape(-1)
+        gp, gq, lp, lq = grp[ip], grp[iq], loc[ip], loc[iq]
+        Dg = Dg.at[flat(gp, lp, lp, e3, e3).ravel()].add((wp[:, None, None] * K).reshape(-1))
+        Dg = Dg.at[flat(gq, lq, lq, e3, e3).ravel()].add((wq[:, None, None] * K).reshape(-1))
+        Kpq = -(wp * wq)[:, None, None] * K
+        same = gp == gq
+        if same.any():
+            s_ = np.flatnonzero(same)
+            Dg = Dg.at[flat(gp[s_], lp[s_], lq[s_], e3, e3).ravel()].add(Kpq[s_].reshape(-1))
+            Dg = Dg.at[flat(gq[s_], lq[s_], lp[s_], e3, e3).ravel()].add(jnp.swapaxes(Kpq[s_], 1, 2).reshape(-1))
+        if (~same).any():
+            s_ = np.flatnonzero(~same)            # q's group is p's + 1: block (gq, gp)
+            Of = Of.at[flat(gq[s_], lq[s_], lp[s_], e3, e3).ravel()].add(jnp.swapaxes(Kpq[s_], 1, 2).reshape(-1))
+    return Dg.reshape(S, B, B), Of.reshape(S, B, B)
 
 
 @jax.custom_jvp

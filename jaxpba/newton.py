@@ -100,7 +100,7 @@ def _row_max(a):
 def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Callable] = None,
              scale=None, step_bound: Optional[Callable] = None, max_iters: int = 20, rtol=1e-6, atol=0.0,
              cg_tol=1e-10, cg_maxiter: int = 500, eta_max=1e-2, line_search: int = 8, max_step=math.inf,
-             armijo=1e-4):
+             armijo=1e-4, dual0=None, dual_residual: Optional[Callable] = None, step_rtol=0.0):
     """Projected Newton from ``x0``; returns ``(x, NewtonInfo)`` (see the module docstring).
 
     Args:
@@ -119,6 +119,22 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
       max_iters: Newton iterations at most (>= 1). rtol, atol: stopping rule.
       cg_tol: the tightest CG tolerance used; eta_max: the loosest (forcing term).
       line_search: backtracking halvings at most. max_step: per-row step bound [m].
+      dual0: None, or the initial value (a pytree) of dual variables the iteration
+        carries (primal-dual Newton: e.g. spring tensions). ``linearize`` is then called
+        as ``linearize(x, dual)`` and returns a fourth value, ``dual_step: dx -> dual``,
+        the duals after the full Newton step dx (linearised); a step accepted at fraction
+        a moves the duals by a times that change. Only the Newton matrix depends on
+        them: the residual, the merit and the stopping rule stay those of x.
+      dual_residual: with ``dual0``, (x, dual) -> tuple of () norms: the residuals of the
+        mixed (primal-dual) system, e.g. the force residual with the dual tensions and
+        the springs' extension residual. A trial step is then also accepted where any of
+        them drops (Armijo-like, as ``|g|`` in the residual search): a stiff spring's
+        energy jumps with the second-order stretch of a step that the mixed system
+        takes in one (a flat cloth's first fall), which the energy search alone would
+        halve away.
+      step_rtol: the rounding-floor stop also accepts a Newton step of at most this
+        fraction of the displacement ``x - x0`` the iteration made (default 0: only the
+        ``STEP_ULPS`` rule; see the module docstring).
     """
     dtype = x0.dtype
     eps = jnp.finfo(dtype).eps
@@ -146,13 +162,15 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
     e0 = merit(x0)[0]
     zero = jnp.asarray(0, jnp.int32)
 
+    has_dual = dual0 is not None
+
     def cond(c):
-        x, g, gn, e, sc, floored, it, ncg, nfb, stalled = c
+        x, g, gn, e, sc, floored, it, ncg, nfb, stalled, lam = c
         return (it < max_iters) & (gn > thresh_of(sc)) & ~floored & ~stalled & jnp.isfinite(gn)
 
     def body(c):
-        x, g, gn, e, sc, _, it, ncg, nfb, _ = c
-        lin = linearize(x)
+        x, g, gn, e, sc, _, it, ncg, nfb, _, lam = c
+        lin = linearize(x, lam) if has_dual else linearize(x)
         A, P = lin[0], lin[1]
         fl = jnp.asarray(lin[2], dtype) if len(lin) > 2 else jnp.zeros((), dtype)
         thresh = thresh_of(sc) + fl
@@ -164,12 +182,24 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         dx = jnp.where(jnp.isfinite(dx), dx, 0.0)
         smax = _row_max(dx)
         # at the rounding floor: the residual is what rounding x leaves and Newton's own
-        # correction is a few ulps of x (so no soft mode is off either): x is converged
-        floored = (gn <= fl) & (smax <= STEP_ULPS * eps * jnp.max(jnp.abs(x)))
+        # correction is a few ulps of x, or at most step_rtol of the displacement the
+        # iteration made from x0 (so no soft mode is off by more than that either; the
+        # latter only from a CG solve that met its tolerance: a loose solve would
+        # understate the soft modes' part of the step): x is converged
+        small = smax <= STEP_ULPS * eps * jnp.max(jnp.abs(x))
+        if step_rtol:
+            small = small | ((smax <= step_rtol * _row_max(x - x0)) & cginfo.converged)
+        floored = (gn <= fl) & small
         a0 = jnp.minimum(1.0, max_step / jnp.maximum(smax, tiny)).astype(dtype)
         if step_bound is not None:
             a0 = jnp.minimum(a0, step_bound(x, dx).astype(dtype))
         slope = jnp.sum(g * dx)
+        if has_dual:
+            lam_full = lin[3](dx)
+
+            def lam_at(a):
+                return jax.tree_util.tree_map(lambda l0, l1: l0 + a.astype(l0.dtype) * (l1 - l0), lam, lam_full)
+            mixed0 = dual_residual(x, lam) if dual_residual is not None else ()
 
         # one loop for both searches (one traced copy of gradient and merit): the energy
         # search first; if no trial passes on the energy, the residual search restarts at
@@ -197,18 +227,30 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
             resid_ok = (gtn <= (1.0 - armijo * a) * gn) & (et - e <= 100.0 * eps * (jnp.abs(e) + mt))
             ok_energy = fin & (armijo_ok | resid_ok)
             ok_resid = jnp.isfinite(gtn) & (gtn <= (1.0 - armijo * a) * gn)
+            if has_dual and dual_residual is not None:
+                mt_ = dual_residual(xt, lam_at(a))
+                ok_mixed = jnp.isfinite(gtn)
+                drop = jnp.zeros((), bool)
+                for r1, r0 in zip(mt_, mixed0):
+                    drop = drop | (r1 <= (1.0 - armijo * a) * r0)
+                ok_mixed = ok_mixed & drop
+                ok_energy = ok_energy | ok_mixed
+                ok_resid = ok_resid | ok_mixed
             okt = jnp.where(rmode, ok_resid, ok_energy)
             return (jnp.where(okt, a, 0.5 * a), k + 1, okt, rmode, jnp.where(okt, xt, xn), jnp.where(okt, gt, gnew),
                     jnp.where(okt, gtn, gnn), jnp.where(okt, et, en))
 
         init = (a0, zero, jnp.asarray(False), jnp.asarray(False), x, g, gn, e)
-        _, _, ok, used, xn, gnew, gnn, en = lax.while_loop(ls_cond, ls_body, init)
+        a, _, ok, used, xn, gnew, gnn, en = lax.while_loop(ls_cond, ls_body, init)
         nfb = nfb + used.astype(jnp.int32)
+        if has_dual:
+            lam = lam_at(jnp.where(ok, a, 0.0))
         # (a step the line searches reject leaves x where it was: converged there if floored)
-        return xn, gnew, gnn, en, scale_at(xn), floored, it + 1, ncg + cginfo.iterations, nfb, ~ok & ~floored
+        return xn, gnew, gnn, en, scale_at(xn), floored, it + 1, ncg + cginfo.iterations, nfb, ~ok & ~floored, lam
 
-    carry = (x0, g0, n0, e0, scale_at(x0), jnp.asarray(False), zero, zero, zero, jnp.asarray(False))
-    x, g, gn, _, sc, floored, it, ncg, nfb, _ = lax.while_loop(cond, body, carry)
+    carry = (x0, g0, n0, e0, scale_at(x0), jnp.asarray(False), zero, zero, zero, jnp.asarray(False),
+             dual0 if has_dual else zero)
+    x, g, gn, _, sc, floored, it, ncg, nfb, _, _ = lax.while_loop(cond, body, carry)
     return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / jnp.maximum(sc, tiny),
                          converged=(gn <= thresh_of(sc)) | floored, fallback=nfb)
 

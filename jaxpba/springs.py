@@ -228,7 +228,7 @@ def spring_pair_energy(d, ks, rest):
     return 0.5 * k * (l - rest) ** 2
 
 
-def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
+def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True, tension=None):
     """Linearised f_p for perturbations ``ddx`` of d and ``ddv`` of dv.
 
     (``dv`` is unused, the geometric damping term being dropped; ``ddv`` is unused when
@@ -237,44 +237,78 @@ def spring_pair_jvp(d, dv, ks, kd, rest, ddx, ddv, project: bool = True):
     Elastic block ``ks/r [n n^T + c (I - n n^T)]`` with ``c = 1 - r/l`` (clamped to >= 0
     when ``project``, which makes the stiffness positive semidefinite), damping block
     ``kd/r n n^T``. The geometric damping term (n varying with d) is dropped, as usual
-    for implicit cloth.
+    for implicit cloth. ``tension`` (...) [N]: the spring's tension where the caller
+    carries it as a variable of its own (primal-dual Newton, :func:`_transverse`); the
+    transverse term is then ``max(tension, 0) / l`` (projected) instead of ``k c``.
     """
     l = safe_norm(d)
     n = _unit(d, l)
-    lsafe = jnp.where(l > 0, l, 1.0)
-    c = jnp.where(l > 0, 1.0 - rest / lsafe, 0.0)
-    if project:
-        c = jnp.maximum(c, 0.0)
-    ndx = jnp.sum(n * ddx, -1)
     k, cd = per_length(ks, kd, rest)
+    c = _transverse(l, k, rest, project, tension)
+    ndx = jnp.sum(n * ddx, -1)
     el = jnp.asarray(k)[..., None] * (ndx[..., None] * n + c[..., None] * (ddx - ndx[..., None] * n))
     return el if cd is None else el + (cd * jnp.sum(n * ddv, -1))[..., None] * n
 
 
-def _pair_projection(d, ks, kd, rest, dt):
+def _transverse(l, k, rest, project=True, tension=None):
+    """(...) the transverse factor c of a spring's stiffness ``k [n n^T + c (I - n n^T)]``:
+    ``1 - rest/l`` (the tension ``k (l - r)`` over ``k l``), clamped at 0 when ``project``.
+
+    ``tension`` [N] (None: from the positions): the tension carried by a primal-dual
+    Newton iteration, ``c = max(tension, 0) / (k l)``. A stiff spring's tension from the
+    positions, ``k (l - r)``, is off by ``k`` times the iterate's length error (1e8 N
+    springs of 1.6 cm: 6e9 N/m, so a 1e-9 m error is 6 N against tensions of 0.1 N), so
+    the geometric stiffness it gives is noise until the very end and Newton crawls
+    (compressed springs lose it altogether under the clamp); the linearised tension of
+    the last Newton step (:func:`spring_pair_tension_step`) is smooth in the iterate."""
+    lsafe = jnp.where(l > 0, l, 1.0)
+    if tension is None:
+        c = jnp.where(l > 0, 1.0 - rest / lsafe, 0.0)
+    else:
+        t = jnp.maximum(tension, 0.0) if project else tension
+        c = jnp.where(l > 0, t / (k * lsafe), 0.0)
+    return jnp.maximum(c, 0.0) if project else c
+
+
+def spring_pair_tension(d, ks, rest):
+    """(...) elastic tension ``k (l - r)`` [N] of springs with extension vector d."""
+    k, _ = per_length(ks, None, rest)
+    return k * (safe_norm(d) - rest)
+
+
+def spring_pair_tension_step(d, ks, rest, ddx):
+    """(...) the tension [N] after a step ``ddx`` of d, linearised: ``k (l - r + n . ddx)``
+    (the dual update of primal-dual Newton: eliminating the tension from the mixed system
+    ``f = ... + sum lambda grad l``, ``l - r = lambda / k`` gives the primal Newton step with
+    ``lambda`` in the transverse term, and this ``lambda`` after it)."""
+    l = safe_norm(d)
+    k, _ = per_length(ks, None, rest)
+    return k * (l - rest + jnp.sum(_unit(d, l) * ddx, -1))
+
+
+def _pair_projection(d, ks, kd, rest, dt, tension=None):
     """The pieces of one spring's projected ``dt^2 K_s + dt D_s``: unit direction n
-    (..., 3), transverse factor c = max(1 - rest/l, 0) (...), dt^2 k (...) and dt c_d
-    (...) or None (undamped), with k, c_d per unit length (:func:`per_length`)."""
+    (..., 3), transverse factor c (...) (:func:`_transverse`, projected), dt^2 k (...) and
+    dt c_d (...) or None (undamped), with k, c_d per unit length (:func:`per_length`)."""
     l = safe_norm(d)
     n = _unit(d, l)
-    lsafe = jnp.where(l > 0, l, 1.0)
-    c = jnp.maximum(jnp.where(l > 0, 1.0 - rest / lsafe, 0.0), 0.0)
     k, cd = per_length(ks, kd, rest)
+    c = _transverse(l, k, rest, True, tension)
     return n, c, dt * dt * k, None if cd is None else dt * cd
 
 
-def spring_pair_diag(d, ks, kd, rest, dt):
+def spring_pair_diag(d, ks, kd, rest, dt, tension=None):
     """(..., 3) diagonal of ``dt^2 K_s + dt D_s`` (3 x 3 block of one spring, projected)."""
-    n, c, a, b = _pair_projection(d, ks, kd, rest, dt)
+    n, c, a, b = _pair_projection(d, ks, kd, rest, dt, tension)
     nn = n * n
     out = a[..., None] * (nn + c[..., None] * (1.0 - nn))
     return out if b is None else out + b[..., None] * nn
 
 
-def spring_pair_block(d, ks, kd, rest, dt):
+def spring_pair_block(d, ks, kd, rest, dt, tension=None):
     """(..., 3, 3) block of ``dt^2 K_s + dt D_s`` of one spring (projected), the 3 x 3
     diagonal block it adds at each of its ends (:func:`spring_pair_diag` is its diagonal)."""
-    n, c, a, b = _pair_projection(d, ks, kd, rest, dt)
+    n, c, a, b = _pair_projection(d, ks, kd, rest, dt, tension)
     nn = n[..., :, None] * n[..., None, :]
     eye = jnp.eye(3, dtype=nn.dtype)
     out = a[..., None, None] * (nn + c[..., None, None] * (eye - nn))

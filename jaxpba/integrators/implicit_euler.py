@@ -43,9 +43,11 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import newton as _newton
-from ..effects import Effect
+from ..effects import Effect, SumLinearization
+from ..lattice import LatticeLinearization
 from .base import Integrator
 
 __all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi", "rounding_floor"]
@@ -87,6 +89,75 @@ def block_jacobi(lin, dt, base):
         B = B + blk.astype(base.dtype)
     Binv = _inv3(B)
     return (lambda w: jnp.einsum("nij,nj->ni", Binv, w)), B
+
+
+def block_tridiagonal_factor(Dg, Of):
+    """Block Cholesky of a block-tridiagonal SPD matrix: ``Dg`` (S, B, B) diagonal blocks,
+    ``Of`` (S, B, B) sub-diagonal ones (``Of[s]`` = block (s, s - 1), ``Of[0]`` unused).
+    Returns (Lc, W): ``Lc[s]`` the Cholesky factor of the s-th Schur complement, ``W[s] =
+    Of[s] Lc[s-1]^-T`` (the factor's sub-diagonal blocks). One ``lax.scan`` over the S
+    groups: S B^3 work (a 32 x 32 lattice: 32 blocks of 96)."""
+    B = Dg.shape[-1]
+
+    def body(Lp, blk):
+        D, O = blk
+        W = jax.scipy.linalg.solve_triangular(Lp, O.T, lower=True).T
+        L = jnp.linalg.cholesky(D - W @ W.T)
+        return L, (L, W)
+
+    W0 = jnp.zeros((B, B), Dg.dtype)
+    L0 = jnp.linalg.cholesky(Dg[0])
+    _, (Lc, W) = jax.lax.scan(body, L0, (Dg[1:], Of[1:]))
+    return jnp.concatenate([L0[None], Lc]), jnp.concatenate([W0[None], W])
+
+
+def block_tridiagonal_solve(Lc, W, b):
+    """x with ``A x = b`` for A factored by :func:`block_tridiagonal_factor`; b (S, B)."""
+    tri = jax.scipy.linalg.solve_triangular
+
+    def fwd(yp, blk):
+        L, Wi, bi = blk
+        y = tri(L, bi - Wi @ yp, lower=True)
+        return y, y
+
+    _, y = jax.lax.scan(fwd, jnp.zeros_like(b[0]), (Lc, W, b))
+    Wn = jnp.concatenate([W[1:], jnp.zeros_like(W[:1])])         # W[s + 1], 0 past the end
+
+    def bwd(xn, blk):
+        L, Wi, yi = blk
+        x = tri(L, yi - Wi.T @ xn, lower=True, trans=1)
+        return x, x
+
+    _, x = jax.lax.scan(bwd, jnp.zeros_like(b[0]), (Lc, Wn, y), reverse=True)
+    return x
+
+
+def lattice_precond(lat, dt, free, diag_blocks, weight):
+    """w -> A^-1 w for A the Newton matrix of one lattice's springs (``lat``, a
+    :class:`jaxpba.lattice.LatticeLinearization`, its blocks times ``weight``) plus
+    ``diag_blocks`` (N, 3, 3) (inertia and the other effects' vertex blocks): an exact
+    block-tridiagonal Cholesky over the lattice's rows (:func:`jaxpba.lattice.row_layout`),
+    where block Jacobi leaves CG with the condition number of the spring Laplacian
+    (stiff cloth, 32 x 32, ks = 1e8: tens of thousands of CG iterations a step). The
+    factor is computed in float64 where JAX has it (float32 loses the soft, bending
+    modes of stiff springs: their stiffness is 1e-9 of the stretching one), then the
+    solve is cast back. A factor that is not finite (an indefinite matrix) falls back on
+    block Jacobi."""
+    from ..lattice import assemble_row_blocks, row_layout
+    dtype = diag_blocks.dtype
+    fdt = jnp.float64 if jax.config.jax_enable_x64 else dtype
+    S, B, grp, loc = row_layout(lat.shape, lat.offsets)
+    Dg, Of = assemble_row_blocks(lat, dt, free.reshape(-1), diag_blocks.astype(fdt), weight)
+    Lc, W = block_tridiagonal_factor(Dg, Of)
+    ok = jnp.all(jnp.isfinite(Lc)) & jnp.all(jnp.isfinite(W))
+    u = (grp[:, None] * B + 3 * loc[:, None] + np.arange(3)).ravel()
+    N = grp.shape[0]
+
+    def P(w):
+        bvec = jnp.zeros((S * B,), fdt).at[u].set(w.reshape(-1).astype(fdt))
+        y = block_tridiagonal_solve(Lc, W, bvec.reshape(S, B)).reshape(-1)[u]
+        return y.reshape(N, 3).astype(dtype)
+    return P, ok
 
 
 def _step_bound(system, ctx):
@@ -173,7 +244,8 @@ PREDICTOR_SCALE_CAP = 100.0
 
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
-                        cg_maxiter=500, line_search=8, max_step=1.0, merit="auto"):
+                        cg_maxiter=500, line_search=8, max_step=1.0, merit="auto", primal_dual=True,
+                        precond="lattice"):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
     ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
@@ -214,16 +286,56 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
             parts.append(dissipation(x))
         return inertia + sum(parts), inertia + sum(jnp.abs(p) for p in parts)
 
-    def linearize(x):
+    # primal-dual Newton on the effects that carry spring tensions (lattice springs): the
+    # tensions start at the step's start (the last step's solution), not at the predictor
+    dual_ix = [k for k, e in enumerate(system.effects) if hasattr(e, "tension")] if primal_dual else []
+    lam0 = tuple(system.effects[k].tension(x0) for k in dual_ix) if dual_ix else None
+
+    def mixed_residual(x, lam):
+        # the primal-dual system's residuals [N]: the force residual with the carried
+        # tensions in place of the springs' elastic ones, and the tension mismatch
+        # k (l - r) - lambda of every spring (its extension residual times k)
+        g = gradient(x)
+        xe = jnp.where(free > 0, x, x_pred)
+        rc = []
+        for k, lk in zip(dual_ix, lam):
+            e = system.effects[k]
+            tk = e.tension(xe)
+            dl = tuple(a - b for a, b in zip(tk, lk))
+            g = g + free * e.tension_force(xe, dl).astype(dtype)
+            rc.extend(dl)
+        rcn = jnp.sqrt(sum(jnp.sum((r * jnp.ones_like(r)) ** 2) for r in rc))
+        return jnp.sqrt(jnp.sum(g * g)), rcn
+
+    def linearize(x, lam=None):
         v = (x - x0) / dt
-        lin = system.linearize(x, v, t1)
+        parts = []
+        for k, e in enumerate(system.effects):
+            if k in dual_ix:
+                parts.append(e.linearize(x, v, t1, ctx, tension=lam[dual_ix.index(k)]))
+            else:
+                parts.append(e.linearize(x, v, t1, ctx))
+        lin = SumLinearization(parts)
 
         def A(w):
             wf = free * w
             return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
         P, B = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
-        return A, P, rounding_floor(B, x, free)
+        lats = [p for p in lin.parts if isinstance(p, LatticeLinearization)]
+        if precond == "lattice" and len(lats) == 1:
+            others = SumLinearization([p for p in lin.parts if p is not lats[0]])
+            _, B0 = block_jacobi(_Scaled(others, free, h2), dt, Mh * jnp.ones_like(x))
+            PL, ok = lattice_precond(lats[0], dt, free, B0, 1.0 / h2)
+            Pj = P
+            P = lambda w: jax.lax.cond(ok, PL, Pj, w)              # noqa: E731
+        out = (A, P, rounding_floor(B, x, free))
+        if lam is None:
+            return out
+
+        def dual_step(dx):
+            return tuple(lin.parts[k].tension_step(dx) for k in dual_ix)
+        return out + (dual_step,)
 
     pred_scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free),
                              jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
@@ -239,7 +351,9 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
-                            cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step)
+                            cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
+                            dual0=lam0, dual_residual=mixed_residual if dual_ix else None,
+                            step_rtol=rtol if dual_ix else 0.0)
     v1 = (x1 - x0) / dt
     return x1, v1, info
 
