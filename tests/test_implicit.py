@@ -37,6 +37,30 @@ def test_stiff_cloth_converges_every_step():
     assert int(t32.stats.num_unconverged) == 0
     assert np.abs(x - np.asarray(scene.positions)).max() > 5e-3       # it falls ~1 cm
     np.testing.assert_allclose(np.asarray(t32.final.x, np.float64), x, atol=1e-4)
+    # the bench's light cloth at 16 x 16 (0.1 kg in all, 1.6 cm springs: k dt^2 / m ~ 1e10):
+    # every step ran into the 100-iteration cap unconverged before primal-dual Newton and
+    # the lattice factor (the same compiled simulate as above)
+    light = jp.cloth(16, ks=1e8, dtype=np.float64)
+    s0 = light.initial_state()
+    tr = jp.simulate(light, s0, 1e-2, 4, integrator=jp.ImplicitEuler())
+    assert int(tr.stats.num_unconverged) == 0
+    assert int(np.asarray(tr.stats.newton).max()) <= 20          # 6-7 a step (the cap is 100)
+    # each frame solves backward Euler, recomputed here: M (x1 - x0 - dt v0) / dt^2 = f(x1, v1)
+    # on the free particles to 1e-3 of the weight (the first step, from rest, ends at the
+    # float64 rounding floor, ~5e-5 of the force scale; later ones at rtol)
+    xs, vs = np.asarray(tr.frames.x), np.asarray(tr.frames.v)
+    m, free = np.asarray(light.mass)[:, None], np.asarray(light.free)[:, None]
+    weight = np.linalg.norm(free * m * 9.8)
+    for k in range(4):
+        f = np.asarray(light.force(tr.frames.x[k + 1], tr.frames.v[k + 1], 1e-2 * (k + 1)))
+        r = free * (m * (xs[k + 1] - xs[k] - 1e-2 * vs[k]) / 1e-4 - f)
+        assert np.linalg.norm(r) < 1e-3 * weight, (k, np.linalg.norm(r) / weight)
+    assert np.abs(xs[-1] - xs[0]).max() > 5e-3                             # it falls ~1.5 cm
+    # nearly inextensible (tensions ~0.1 N against ks = 1e8 N), no energy gained
+    strain = max(float(np.abs(np.asarray(tn)).max()) / 1e8 for tn in light.effects[0].tension(tr.final.x))
+    assert 0 < strain < 1e-6
+    e = [float(light.energy_report(s)["total"]) for s in (s0, tr.final)]
+    assert e[1] <= e[0] + 1e-9
 
 
 def test_unconverged_steps_are_reported():

@@ -251,6 +251,18 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
     forces without an energy, from their linearisation at the step's start), ``"energy"``
     (the incremental potential of the effects' energies only) or ``"residual"`` (|g| only).
+
+    ``primal_dual`` (static): effects with a ``tension`` method (lattice springs) carry
+    their springs' tensions through the Newton iterations (primal-dual Newton): the
+    tensions start at the step's start, the geometric (transverse) stiffness uses them
+    (clamped at 0) instead of ``k (l - r)`` at the iterate, which a stiff spring's length
+    error swamps (ks = 1e8 N on 1.6 cm springs: a 1e-9 m error is 6 N against tensions of
+    0.1 N), they follow each step's linearised tension, and a line-search trial is also
+    accepted where the mixed system's force residual (with the carried tensions) or its
+    extension residual drops (the second-order stretch of a falling flat cloth raises
+    the energy by far more than the step gains); the floor stop then also accepts a
+    Newton step of at most ``rtol`` of the step's displacement. ``precond`` (static):
+    ``"lattice"`` factors a lattice's springs exactly (:func:`lattice_precond`).
     Other arguments as in :class:`ImplicitEuler`.
     """
     t1 = t + dt
@@ -395,6 +407,10 @@ class ImplicitEuler(Integrator):
       line_search: backtracking halvings at most (>= 0).
       max_step: largest displacement of any particle per Newton iteration [m].
       merit: ``"auto"``, ``"energy"`` or ``"residual"`` (see :func:`implicit_euler_step`).
+      primal_dual: springs that carry their tensions (lattice springs) enter Newton as a
+        primal-dual pair (see :func:`implicit_euler_step`); False: plain projected Newton.
+      precond: ``"lattice"`` (an exact block-tridiagonal factor of a lattice's springs
+        where the scene has one lattice, block Jacobi otherwise) or ``"block_jacobi"``.
     """
 
     newton_iters: int = 100
@@ -405,6 +421,8 @@ class ImplicitEuler(Integrator):
     line_search: int = 8
     max_step: float = 1.0
     merit: str = "auto"
+    primal_dual: bool = True
+    precond: str = "lattice"
 
     name = "implicit_euler"
     order = 1
@@ -417,13 +435,16 @@ class ImplicitEuler(Integrator):
                                line_search=self.line_search, rtol=self.rtol, atol=self.atol, cg_tol=self.cg_tol)
         if not (float(self.max_step) > 0):
             raise ValueError(f"{owner}.max_step: must be > 0, got {self.max_step!r}")
+        if self.precond not in ("lattice", "block_jacobi"):
+            raise ValueError(f"{owner}.precond: expected 'lattice' or 'block_jacobi', got {self.precond!r}")
         if self.merit not in ("auto", "energy", "residual"):
             raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
 
     def advance_with_info(self, system, x0, v0, t, dt):
         return implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
                                    atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
-                                   line_search=self.line_search, max_step=self.max_step, merit=self.merit)
+                                   line_search=self.line_search, max_step=self.max_step, merit=self.merit,
+                                   primal_dual=self.primal_dual, precond=self.precond)
 
     def advance(self, system, x0, v0, t, dt):
         x1, v1, _ = self.advance_with_info(system, x0, v0, t, dt)
