@@ -29,7 +29,18 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
   the dtype does better, and the small step shows that no soft mode is off (a residual
   below the floor alone would not: stiff springs in float32 have floors above the
   loads). So float32 and float64 can both meet the rule; the CG forcing term never
-  asks for less than the floor either.
+  asks for less than the floor either. Where the caller passes ``step_rtol`` (implicit
+  Euler on spring scenes: its ``rtol``), a Newton step of at most ``step_rtol`` times
+  the displacement the iteration made from ``x0`` also counts, if CG met its tolerance:
+  the step is Newton's estimate of the error left in x, so this bounds the end-of-step
+  velocity's error by ``rtol`` of the step's velocity change. Stiff, light springs need
+  it: a 32 x 32 cloth with ks = 1e8 N leaves a float64 floor of ~4e-4 of its forces and
+  Newton steps of ~1e-13 m from it (200 ulps: noise reaching the soft bending modes),
+  against a displacement of ~1e-3 m a step;
+* primal-dual (``dual0``, ``dual_residual``): the iteration may carry dual variables
+  (spring tensions) that only the Newton matrix sees, updated by each step's
+  linearisation, with a line search that also accepts a trial lowering one of the
+  mixed system's residuals (see :func:`minimize`).
 
 The loop is a ``lax.while_loop`` of at most ``max_iters`` iterations: not reverse-mode
 differentiable by itself; callers differentiate the *solution* by the implicit function
@@ -229,7 +240,8 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
             ok_resid = jnp.isfinite(gtn) & (gtn <= (1.0 - armijo * a) * gn)
             if has_dual and dual_residual is not None:
                 mt_ = dual_residual(xt, lam_at(a))
-                ok_mixed = jnp.isfinite(gtn)
+                # (not at the rounding floor: the mixed residuals are rounding noise there too)
+                ok_mixed = jnp.isfinite(gtn) & (gn > fl)
                 drop = jnp.zeros((), bool)
                 for r1, r0 in zip(mt_, mixed0):
                     drop = drop | (r1 <= (1.0 - armijo * a) * r0)

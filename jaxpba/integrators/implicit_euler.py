@@ -13,8 +13,12 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
 
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
   (PSD-projected per element / per spring), applied matrix-free in every CG product;
-* 3x3 block-Jacobi preconditioner (effects' ``block_diagonal(dt)`` where they give one,
-  else their ``diagonal(dt)``);
+* preconditioner: a scene with one lattice of springs gets the exact block-tridiagonal
+  Cholesky of the lattice's Newton matrix plus the others' vertex blocks
+  (:func:`lattice_precond`: CG takes one iteration); otherwise 3x3 block Jacobi
+  (effects' ``block_diagonal(dt)`` where they give one, else their ``diagonal(dt)``);
+* primal-dual Newton for springs that carry their tensions (``primal_dual``, see
+  :func:`implicit_euler_step`);
 * warm start from the predictor, inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
@@ -396,7 +400,8 @@ class ImplicitEuler(Integrator):
 
     Attributes:
       newton_iters: maximal Newton iterations per step (>= 1; a converged step stops early,
-        so a generous cap costs nothing where it is not needed: stiff cloth takes ~70 from rest).
+        so a generous cap costs nothing where it is not needed: the light stiff cloth of the
+        bench, 32 x 32 with ks = 1e8, takes 8-14 a step).
       rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the larger of
         the inertial force and the largest single-effect force at the iterate, loosened by
         the predictor's at most 100-fold); rtol is raised to ``500 eps`` of the state
