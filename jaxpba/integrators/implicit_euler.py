@@ -54,7 +54,8 @@ from ..effects import Effect, SumLinearization
 from ..lattice import LatticeLinearization
 from .base import Integrator
 
-__all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi", "rounding_floor"]
+__all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi", "rounding_floor", "lattice_precond",
+           "block_tridiagonal_factor", "block_tridiagonal_solve"]
 
 
 def _inv3(B):
@@ -136,7 +137,13 @@ def block_tridiagonal_solve(Lc, W, b):
     return x
 
 
-def lattice_precond(lat, dt, free, diag_blocks, weight):
+#: the lattice factor replaces block Jacobi where the springs' vertex blocks exceed the
+#: inertia's (and the other effects') by this factor somewhere (k dt^2 / m: the default
+#: cloth ~300, the bench's stiff cloth ~1e10)
+LATTICE_FACTOR_RATIO = 1e4
+
+
+def lattice_precond(lat, dt, free, diag_blocks, weight, enabled=True):
     """w -> A^-1 w for A the Newton matrix of one lattice's springs (``lat``, a
     :class:`jaxpba.lattice.LatticeLinearization`, its blocks times ``weight``) plus
     ``diag_blocks`` (N, 3, 3) (inertia and the other effects' vertex blocks): an exact
@@ -146,14 +153,15 @@ def lattice_precond(lat, dt, free, diag_blocks, weight):
     factor is computed in float64 where JAX has it (float32 loses the soft, bending
     modes of stiff springs: their stiffness is 1e-9 of the stretching one), then the
     solve is cast back. A factor that is not finite (an indefinite matrix) falls back on
-    block Jacobi."""
+    block Jacobi, and so does ``enabled`` False (a traced bool: the factor is then not
+    computed)."""
     from ..lattice import assemble_row_blocks, row_layout
     dtype = diag_blocks.dtype
     fdt = jnp.float64 if jax.config.jax_enable_x64 else dtype
     S, B, grp, loc = row_layout(lat.shape, lat.offsets)
     Dg, Of = assemble_row_blocks(lat, dt, free.reshape(-1), diag_blocks.astype(fdt), weight)
-    Lc, W = block_tridiagonal_factor(Dg, Of)
-    ok = jnp.all(jnp.isfinite(Lc)) & jnp.all(jnp.isfinite(W))
+    Lc, W = jax.lax.cond(enabled, block_tridiagonal_factor, lambda a, b: (jnp.full_like(a, jnp.nan), b), Dg, Of)
+    ok = enabled & jnp.all(jnp.isfinite(Lc)) & jnp.all(jnp.isfinite(W))
     u = (grp[:, None] * B + 3 * loc[:, None] + np.arange(3)).ravel()
     N = grp.shape[0]
 
@@ -342,7 +350,11 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         if precond == "lattice" and len(lats) == 1:
             others = SumLinearization([p for p in lin.parts if p is not lats[0]])
             _, B0 = block_jacobi(_Scaled(others, free, h2), dt, Mh * jnp.ones_like(x))
-            PL, ok = lattice_precond(lats[0], dt, free, B0, 1.0 / h2)
+            # the factor only where block Jacobi would struggle: springs stiffer than
+            # LATTICE_FACTOR_RATIO times the inertia (a soft cloth keeps cheap block-Jacobi CG)
+            tr_all, tr0 = jnp.trace(B, axis1=1, axis2=2), jnp.trace(B0, axis1=1, axis2=2)
+            ratio = jnp.max(free[:, 0] * (tr_all - tr0) / jnp.maximum(tr0, jnp.finfo(dtype).tiny))
+            PL, ok = lattice_precond(lats[0], dt, free, B0, 1.0 / h2, enabled=ratio > LATTICE_FACTOR_RATIO)
             Pj = P
             P = lambda w: jax.lax.cond(ok, PL, Pj, w)              # noqa: E731
         out = (A, P, rounding_floor(B, x, free))
