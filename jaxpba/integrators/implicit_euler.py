@@ -13,10 +13,12 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
 
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
   (PSD-projected per element / per spring), applied matrix-free in every CG product;
-* preconditioner: a scene with one lattice of springs gets the exact block-tridiagonal
-  Cholesky of the lattice's Newton matrix plus the others' vertex blocks
-  (:func:`lattice_precond`: CG takes one iteration); otherwise 3x3 block Jacobi
-  (effects' ``block_diagonal(dt)`` where they give one, else their ``diagonal(dt)``);
+* preconditioner: a scene with one lattice of springs much stiffer than its inertia gets
+  the exact block-tridiagonal Cholesky of the lattice's Newton matrix plus the others'
+  vertex blocks (:func:`lattice_precond`: CG takes one iteration); otherwise 3x3 block
+  Jacobi (effects' ``block_diagonal(dt)`` where they give one, else their
+  ``diagonal(dt)``), with a coarse correction around it where a linearisation offers one
+  (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
 * primal-dual Newton for springs that carry their tensions (``primal_dual``, see
   :func:`implicit_euler_step`);
 * warm start from the predictor, inexact Newton (forcing term), bounded step
@@ -172,6 +174,17 @@ def lattice_precond(lat, dt, free, diag_blocks, weight, enabled=True):
     return P, ok
 
 
+def _two_level(lin, P, B, free, h2, dt):
+    """The first linearisation part's ``two_level(P, B, free, h2, dt)`` preconditioner
+    (a coarse correction around block Jacobi, e.g. :mod:`jaxpba.fem.twolevel`), else P."""
+    for p in getattr(lin, "parts", (lin,)):
+        tl = getattr(p, "two_level", None)
+        out = tl(P, B, free, h2, dt) if tl is not None else None
+        if out is not None:
+            return out
+    return P
+
+
 def _step_bound(system, ctx):
     effects = [e for e in system.effects if type(e).feasible_step is not Effect.feasible_step]
     if not effects:
@@ -209,7 +222,10 @@ def _dissipation(system, x0, t1, dt, ctx, free):
         return None
     no_energy = [e for e in forcing if e.energy(x0, ctx) is None]
     f0 = sum((e.force(x0, z, t1, ctx).astype(x0.dtype) for e in no_energy), z)
-    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing) if lin is not None]
+    # (effects whose force never depends on v, ``velocity_independent``, add nothing to
+    # df/dv: their linearisation, a whole FEM stiffness, is not built)
+    lins = [lin for lin in (e.linearize(x0, z, t1, ctx) for e in forcing
+                            if not getattr(e, "velocity_independent", False)) if lin is not None]
 
     def phi(x):
         u = free * (x - x0)
@@ -346,6 +362,7 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
             return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
         P, B = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
+        P = _two_level(lin, P, B, free, h2, dt)
         lats = [p for p in lin.parts if isinstance(p, LatticeLinearization)]
         if precond == "lattice" and len(lats) == 1:
             others = SumLinearization([p for p in lin.parts if p is not lats[0]])
