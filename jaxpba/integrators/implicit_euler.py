@@ -13,9 +13,14 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
 
 * Newton matrix ``(M - dt^2 df/dx - dt df/dv) / dt^2`` from the scene's linearisation
   (PSD-projected per element / per spring), applied matrix-free in every CG product;
-* 3x3 block-Jacobi preconditioner (effects' ``block_diagonal(dt)`` where they give one,
-  else their ``diagonal(dt)``), with a coarse correction around it where a linearisation
-  offers one (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
+* preconditioner: a scene with one lattice of springs much stiffer than its inertia gets
+  the exact block-tridiagonal Cholesky of the lattice's Newton matrix plus the others'
+  vertex blocks (:func:`lattice_precond`: CG takes one iteration); otherwise 3x3 block
+  Jacobi (effects' ``block_diagonal(dt)`` where they give one, else their
+  ``diagonal(dt)``), with a coarse correction around it where a linearisation offers one
+  (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
+* primal-dual Newton for springs that carry their tensions (``primal_dual``, see
+  :func:`implicit_euler_step`);
 * warm start from the predictor, inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
@@ -45,12 +50,15 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import newton as _newton
-from ..effects import Effect
+from ..effects import Effect, SumLinearization
+from ..lattice import LatticeLinearization
 from .base import Integrator
 
-__all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi", "rounding_floor"]
+__all__ = ["ImplicitEuler", "implicit_euler_step", "block_jacobi", "rounding_floor", "lattice_precond",
+           "block_tridiagonal_factor", "block_tridiagonal_solve"]
 
 
 def _inv3(B):
@@ -89,6 +97,82 @@ def block_jacobi(lin, dt, base):
         B = B + blk.astype(base.dtype)
     Binv = _inv3(B)
     return (lambda w: jnp.einsum("nij,nj->ni", Binv, w)), B
+
+
+def block_tridiagonal_factor(Dg, Of):
+    """Block Cholesky of a block-tridiagonal SPD matrix: ``Dg`` (S, B, B) diagonal blocks,
+    ``Of`` (S, B, B) sub-diagonal ones (``Of[s]`` = block (s, s - 1), ``Of[0]`` unused).
+    Returns (Lc, W): ``Lc[s]`` the Cholesky factor of the s-th Schur complement, ``W[s] =
+    Of[s] Lc[s-1]^-T`` (the factor's sub-diagonal blocks). One ``lax.scan`` over the S
+    groups: S B^3 work (a 32 x 32 lattice: 32 blocks of 96)."""
+    B = Dg.shape[-1]
+
+    def body(Lp, blk):
+        D, O = blk
+        W = jax.scipy.linalg.solve_triangular(Lp, O.T, lower=True).T
+        L = jnp.linalg.cholesky(D - W @ W.T)
+        return L, (L, W)
+
+    W0 = jnp.zeros((B, B), Dg.dtype)
+    L0 = jnp.linalg.cholesky(Dg[0])
+    _, (Lc, W) = jax.lax.scan(body, L0, (Dg[1:], Of[1:]))
+    return jnp.concatenate([L0[None], Lc]), jnp.concatenate([W0[None], W])
+
+
+def block_tridiagonal_solve(Lc, W, b):
+    """x with ``A x = b`` for A factored by :func:`block_tridiagonal_factor`; b (S, B)."""
+    tri = jax.scipy.linalg.solve_triangular
+
+    def fwd(yp, blk):
+        L, Wi, bi = blk
+        y = tri(L, bi - Wi @ yp, lower=True)
+        return y, y
+
+    _, y = jax.lax.scan(fwd, jnp.zeros_like(b[0]), (Lc, W, b))
+    Wn = jnp.concatenate([W[1:], jnp.zeros_like(W[:1])])         # W[s + 1], 0 past the end
+
+    def bwd(xn, blk):
+        L, Wi, yi = blk
+        x = tri(L, yi - Wi.T @ xn, lower=True, trans=1)
+        return x, x
+
+    _, x = jax.lax.scan(bwd, jnp.zeros_like(b[0]), (Lc, Wn, y), reverse=True)
+    return x
+
+
+#: the lattice factor replaces block Jacobi where the springs' vertex blocks exceed the
+#: inertia's (and the other effects') by this factor somewhere (k dt^2 / m: the default
+#: cloth ~300, the bench's stiff cloth ~1e10)
+LATTICE_FACTOR_RATIO = 1e4
+
+
+def lattice_precond(lat, dt, free, diag_blocks, weight, enabled=True):
+    """w -> A^-1 w for A the Newton matrix of one lattice's springs (``lat``, a
+    :class:`jaxpba.lattice.LatticeLinearization`, its blocks times ``weight``) plus
+    ``diag_blocks`` (N, 3, 3) (inertia and the other effects' vertex blocks): an exact
+    block-tridiagonal Cholesky over the lattice's rows (:func:`jaxpba.lattice.row_layout`),
+    where block Jacobi leaves CG with the condition number of the spring Laplacian
+    (stiff cloth, 32 x 32, ks = 1e8: tens of thousands of CG iterations a step). The
+    factor is computed in float64 where JAX has it (float32 loses the soft, bending
+    modes of stiff springs: their stiffness is 1e-9 of the stretching one), then the
+    solve is cast back. A factor that is not finite (an indefinite matrix) falls back on
+    block Jacobi, and so does ``enabled`` False (a traced bool: the factor is then not
+    computed)."""
+    from ..lattice import assemble_row_blocks, row_layout
+    dtype = diag_blocks.dtype
+    fdt = jnp.float64 if jax.config.jax_enable_x64 else dtype
+    S, B, grp, loc = row_layout(lat.shape, lat.offsets)
+    Dg, Of = assemble_row_blocks(lat, dt, free.reshape(-1), diag_blocks.astype(fdt), weight)
+    Lc, W = jax.lax.cond(enabled, block_tridiagonal_factor, lambda a, b: (jnp.full_like(a, jnp.nan), b), Dg, Of)
+    ok = enabled & jnp.all(jnp.isfinite(Lc)) & jnp.all(jnp.isfinite(W))
+    u = (grp[:, None] * B + 3 * loc[:, None] + np.arange(3)).ravel()
+    N = grp.shape[0]
+
+    def P(w):
+        bvec = jnp.zeros((S * B,), fdt).at[u].set(w.reshape(-1).astype(fdt))
+        y = block_tridiagonal_solve(Lc, W, bvec.reshape(S, B)).reshape(-1)[u]
+        return y.reshape(N, 3).astype(dtype)
+    return P, ok
 
 
 def _two_level(lin, P, B, free, h2, dt):
@@ -199,12 +283,25 @@ PREDICTOR_SCALE_CAP = 100.0
 
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
-                        cg_maxiter=500, line_search=8, max_step=1.0, merit="auto"):
+                        cg_maxiter=500, line_search=8, max_step=1.0, merit="auto", primal_dual=True,
+                        precond="lattice"):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
     ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
     forces without an energy, from their linearisation at the step's start), ``"energy"``
     (the incremental potential of the effects' energies only) or ``"residual"`` (|g| only).
+
+    ``primal_dual`` (static): effects with a ``tension`` method (lattice springs) carry
+    their springs' tensions through the Newton iterations (primal-dual Newton): the
+    tensions start at the step's start, the geometric (transverse) stiffness uses them
+    (clamped at 0) instead of ``k (l - r)`` at the iterate, which a stiff spring's length
+    error swamps (ks = 1e8 N on 1.6 cm springs: a 1e-9 m error is 6 N against tensions of
+    0.1 N), they follow each step's linearised tension, and a line-search trial is also
+    accepted where the mixed system's force residual (with the carried tensions) or its
+    extension residual drops (the second-order stretch of a falling flat cloth raises
+    the energy by far more than the step gains); the floor stop then also accepts a
+    Newton step of at most ``rtol`` of the step's displacement. ``precond`` (static):
+    ``"lattice"`` factors a lattice's springs exactly (:func:`lattice_precond`).
     Other arguments as in :class:`ImplicitEuler`.
     """
     t1 = t + dt
@@ -240,16 +337,61 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
             parts.append(dissipation(x))
         return inertia + sum(parts), inertia + sum(jnp.abs(p) for p in parts)
 
-    def linearize(x):
+    # primal-dual Newton on the effects that carry spring tensions (lattice springs): the
+    # tensions start at the step's start (the last step's solution), not at the predictor
+    dual_ix = [k for k, e in enumerate(system.effects) if hasattr(e, "tension")] if primal_dual else []
+    lam0 = tuple(system.effects[k].tension(x0) for k in dual_ix) if dual_ix else None
+
+    def mixed_residual(x, lam):
+        # the primal-dual system's residuals [N]: the force residual with the carried
+        # tensions in place of the springs' elastic ones, and the tension mismatch
+        # k (l - r) - lambda of every spring (its extension residual times k)
+        g = gradient(x)
+        xe = jnp.where(free > 0, x, x_pred)
+        rc = []
+        for k, lk in zip(dual_ix, lam):
+            e = system.effects[k]
+            tk = e.tension(xe)
+            dl = tuple(a - b for a, b in zip(tk, lk))
+            g = g + free * e.tension_force(xe, dl).astype(dtype)
+            rc.extend(dl)
+        rcn = jnp.sqrt(sum(jnp.sum((r * jnp.ones_like(r)) ** 2) for r in rc))
+        return jnp.sqrt(jnp.sum(g * g)), rcn
+
+    def linearize(x, lam=None):
         v = (x - x0) / dt
-        lin = system.linearize(x, v, t1)
+        parts = []
+        for k, e in enumerate(system.effects):
+            if k in dual_ix:
+                parts.append(e.linearize(x, v, t1, ctx, tension=lam[dual_ix.index(k)]))
+            else:
+                parts.append(e.linearize(x, v, t1, ctx))
+        lin = SumLinearization(parts)
 
         def A(w):
             wf = free * w
             return free * (Mh * wf - lin.jvp(wf, wf / dt).astype(dtype)) + (1.0 - free) * Mh * w
 
         P, B = block_jacobi(_Scaled(lin, free, h2), dt, Mh * jnp.ones_like(x))
-        return A, _two_level(lin, P, B, free, h2, dt), rounding_floor(B, x, free)
+        P = _two_level(lin, P, B, free, h2, dt)
+        lats = [p for p in lin.parts if isinstance(p, LatticeLinearization)]
+        if precond == "lattice" and len(lats) == 1:
+            others = SumLinearization([p for p in lin.parts if p is not lats[0]])
+            _, B0 = block_jacobi(_Scaled(others, free, h2), dt, Mh * jnp.ones_like(x))
+            # the factor only where block Jacobi would struggle: springs stiffer than
+            # LATTICE_FACTOR_RATIO times the inertia (a soft cloth keeps cheap block-Jacobi CG)
+            tr_all, tr0 = jnp.trace(B, axis1=1, axis2=2), jnp.trace(B0, axis1=1, axis2=2)
+            ratio = jnp.max(free[:, 0] * (tr_all - tr0) / jnp.maximum(tr0, jnp.finfo(dtype).tiny))
+            PL, ok = lattice_precond(lats[0], dt, free, B0, 1.0 / h2, enabled=ratio > LATTICE_FACTOR_RATIO)
+            Pj = P
+            P = lambda w: jax.lax.cond(ok, PL, Pj, w)              # noqa: E731
+        out = (A, P, rounding_floor(B, x, free))
+        if lam is None:
+            return out
+
+        def dual_step(dx):
+            return tuple(lin.parts[k].tension_step(dx) for k in dual_ix)
+        return out + (dual_step,)
 
     pred_scale = jnp.maximum(_force_scale(system, x_pred, v0, t1, ctx, free),
                              jnp.sqrt(jnp.sum(gradient(x_pred) ** 2)))
@@ -265,7 +407,9 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
-                            cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step)
+                            cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
+                            dual0=lam0, dual_residual=mixed_residual if dual_ix else None,
+                            step_rtol=rtol if dual_ix else 0.0)
     v1 = (x1 - x0) / dt
     return x1, v1, info
 
@@ -296,7 +440,8 @@ class ImplicitEuler(Integrator):
 
     Attributes:
       newton_iters: maximal Newton iterations per step (>= 1; a converged step stops early,
-        so a generous cap costs nothing where it is not needed: stiff cloth takes ~70 from rest).
+        so a generous cap costs nothing where it is not needed: the light stiff cloth of the
+        bench, 32 x 32 with ks = 1e8, takes 8-14 a step).
       rtol, atol: stop when ``|g| <= rtol * scale + atol`` (g [N], scale: the larger of
         the inertial force and the largest single-effect force at the iterate, loosened by
         the predictor's at most 100-fold); rtol is raised to ``500 eps`` of the state
@@ -307,6 +452,10 @@ class ImplicitEuler(Integrator):
       line_search: backtracking halvings at most (>= 0).
       max_step: largest displacement of any particle per Newton iteration [m].
       merit: ``"auto"``, ``"energy"`` or ``"residual"`` (see :func:`implicit_euler_step`).
+      primal_dual: springs that carry their tensions (lattice springs) enter Newton as a
+        primal-dual pair (see :func:`implicit_euler_step`); False: plain projected Newton.
+      precond: ``"lattice"`` (an exact block-tridiagonal factor of a lattice's springs
+        where the scene has one lattice, block Jacobi otherwise) or ``"block_jacobi"``.
     """
 
     newton_iters: int = 100
@@ -317,6 +466,8 @@ class ImplicitEuler(Integrator):
     line_search: int = 8
     max_step: float = 1.0
     merit: str = "auto"
+    primal_dual: bool = True
+    precond: str = "lattice"
 
     name = "implicit_euler"
     order = 1
@@ -329,13 +480,16 @@ class ImplicitEuler(Integrator):
                                line_search=self.line_search, rtol=self.rtol, atol=self.atol, cg_tol=self.cg_tol)
         if not (float(self.max_step) > 0):
             raise ValueError(f"{owner}.max_step: must be > 0, got {self.max_step!r}")
+        if self.precond not in ("lattice", "block_jacobi"):
+            raise ValueError(f"{owner}.precond: expected 'lattice' or 'block_jacobi', got {self.precond!r}")
         if self.merit not in ("auto", "energy", "residual"):
             raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
 
     def advance_with_info(self, system, x0, v0, t, dt):
         return implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
                                    atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
-                                   line_search=self.line_search, max_step=self.max_step, merit=self.merit)
+                                   line_search=self.line_search, max_step=self.max_step, merit=self.merit,
+                                   primal_dual=self.primal_dual, precond=self.precond)
 
     def advance(self, system, x0, v0, t, dt):
         x1, v1, _ = self.advance_with_info(system, x0, v0, t, dt)
