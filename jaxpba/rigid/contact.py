@@ -39,7 +39,7 @@ from ..geometry import Plane, Sphere, is_shape
 from ..springs import safe_norm
 from .material import ImpulseMaterial, MaterialFields
 from .state import Kinematics, point_velocities
-from .vec3 import cross
+from .vec3 import cross, mv
 
 __all__ = ["Plane", "Sphere", "SphereCollider", "ImpulseContact", "PenaltyContact", "contact_points",
            "check_colliders", "restitution_damping_ratio"]
@@ -74,7 +74,7 @@ def contact_points(scene, state, kin: Kinematics, colliders):
     gap = collider distance minus the body's contact radius (m), lever = the contact point
     on the body's surface relative to its centre of mass (world frame).
     """
-    r = jnp.einsum("bij,bkj->bki", kin.R, scene.points)          # (B, K, 3)
+    r = mv(kin.R[:, None], scene.points)          # (B, K, 3)
     p = state.x[:, None, :] + r
     B, K = p.shape[:2]
     gaps, normals, levers, masks = [], [], [], []
@@ -101,7 +101,7 @@ def _tangents(n):
 
 def _eff_mass(minv, Iinv, r, d):
     rd = cross(r, d)
-    return minv + jnp.einsum("ni,ij,nj->n", rd, Iinv, rd)
+    return minv + jnp.sum(jnp.sum(rd[..., :, None] * Iinv, axis=-2) * rd, axis=-1)
 
 
 def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
@@ -130,8 +130,8 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     active = mask > 0
     push_active = active & (gap < -slop)
-    Irn = jnp.einsum("ij,nj->ni", Iinv, cross(r, n))                    # (N, 3)
-    IrT = jnp.einsum("ij,nkj->nki", Iinv, cross(r[:, None, :], T))      # (N, 2, 3)
+    Irn = mv(Iinv, cross(r, n))                    # (N, 3)
+    IrT = mv(Iinv, cross(r[:, None, :], T))      # (N, 2, 3)
     rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
 
     def point(c, row):
@@ -228,7 +228,7 @@ class ImpulseContact(MaterialFields):
         (world), which the drift adds to v and omega without changing the momenta."""
         gap, n, r, mask = contact_points(scene, state, kin, self.colliders)
         v = P / scene.mass[:, None]
-        w = jnp.einsum("bij,bj->bi", kin.inv_inertia, L)
+        w = mv(kin.inv_inertia, L)
         dtype = P.dtype
         args = self.material.values(dtype)
         dt = jnp.asarray(dt, dtype)
@@ -236,7 +236,7 @@ class ImpulseContact(MaterialFields):
         v, w, dv, dw = jax.vmap(solve, in_axes=(0,) * 8 + (None,) * 7)(
             v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask, dt, *args)
         I_w = kin.R @ scene.inertia @ jnp.swapaxes(kin.R, -1, -2)
-        return v * scene.mass[:, None], jnp.einsum("bij,bj->bi", I_w, w), (dv, dw)
+        return v * scene.mass[:, None], mv(I_w, w), (dv, dw)
 
 
 def restitution_damping_ratio(e):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .vec3 import mv, skew
+from .vec3 import cross3, mv, skew
 
 __all__ = [
     "identity", "multiply", "conjugate", "normalize", "to_matrix", "rotate",
@@ -34,7 +34,7 @@ def multiply(a, b) -> jnp.ndarray:
     aw, av = a[..., :1], a[..., 1:]
     bw, bv = b[..., :1], b[..., 1:]
     w = aw * bw - jnp.sum(av * bv, axis=-1, keepdims=True)
-    v = aw * bv + bw * av + jnp.cross(av, bv)
+    v = aw * bv + bw * av + cross3(av, bv)
     return jnp.concatenate([w, v], axis=-1)
 
 
@@ -98,15 +98,15 @@ def _to_matrix_jvp(primals, tangents):
                    jnp.stack([g(2 * z, 2 * y, 2 * x, 2 * w), g(o, -4 * x, o, -4 * z), g(-2 * x, -2 * w, 2 * z, 2 * y)], -2),
                    jnp.stack([g(-2 * y, 2 * z, -2 * w, 2 * x), g(2 * x, 2 * w, 2 * z, 2 * y), g(o, -4 * x, -4 * y, o)], -2)],
                   -3)                                      # (..., 3, 3, 4): dR_ij / dq_k
-    return to_matrix(q), jnp.einsum("...ijk,...k->...ij", J, dq)
+    return to_matrix(q), jnp.sum(J * dq[..., None, None, :], axis=-1)
 
 
 @jax.custom_jvp
 def rotate(q, v) -> jnp.ndarray:
     """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4): R v."""
     u, w = q[..., 1:], q[..., :1]
-    t = 2.0 * jnp.cross(u, v)
-    return v + w * t + jnp.cross(u, t)
+    t = 2.0 * cross3(u, v)
+    return v + w * t + cross3(u, t)
 
 
 @rotate.defjvp
@@ -117,13 +117,13 @@ def _rotate_jvp(primals, tangents):
     q, dq = (jnp.broadcast_to(a, batch + (4,)) for a in (q, dq))
     v, dv = (jnp.broadcast_to(a, batch + (3,)) for a in (v, dv))
     u, w = q[..., 1:], q[..., :1]
-    t = 2.0 * jnp.cross(u, v)
+    t = 2.0 * cross3(u, v)
     su, sv = skew(u), skew(v)
     eye = jnp.eye(3, dtype=v.dtype)
     Jv = eye + 2.0 * w[..., None] * su + 2.0 * (su @ su)          # d out / d v
     Ju = -2.0 * w[..., None] * sv - skew(t) - 2.0 * (su @ sv)     # d out / d u
     Jq = jnp.concatenate([t[..., None], Ju], -1)                  # (..., 3, 4)
-    return v + w * t + jnp.cross(u, t), mv(Jv, dv) + mv(Jq, dq)
+    return v + w * t + cross3(u, t), mv(Jv, dv) + mv(Jq, dq)
 
 
 def _half_angle_terms(w):

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from .. import struct
 from . import quat
-from .vec3 import cross, inv3
+from .vec3 import cross, inv3, mv
 
 __all__ = ["RigidState", "Kinematics", "kinematics", "world_points", "point_velocities", "inv3"]
 
@@ -47,7 +47,7 @@ def kinematics(mass, inv_inertia_body, state: RigidState) -> Kinematics:
     """Derived quantities from masses (B,), body-frame I0^-1 (B,3,3) and a state."""
     R = quat.to_matrix(state.q)
     Iinv = R @ inv_inertia_body @ jnp.swapaxes(R, -1, -2)
-    omega = jnp.einsum("bij,bj->bi", Iinv, state.L)
+    omega = mv(Iinv, state.L)
     return Kinematics(R=R, v=state.P / mass[:, None], omega=omega, inv_inertia=Iinv)
 
 

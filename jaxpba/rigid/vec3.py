@@ -16,12 +16,16 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
-__all__ = ["cross", "skew", "mv", "inv3", "forward_jacobian"]
+__all__ = ["cross", "cross3", "skew", "mv", "inv3", "forward_jacobian"]
 
 
 def mv(A, x):
-    """Matrix-vector products (..., m, n) x (..., n) -> (..., m) (leading axes broadcast)."""
-    return jnp.einsum("...ij,...j->...i", A, x)
+    """Matrix-vector products (..., m, n) x (..., n) -> (..., m) (leading axes broadcast).
+
+    A product and a sum (the values of ``einsum``): XLA fuses them with their neighbours,
+    where a ``dot`` of 3 x 3 operands is a library call that splits the kernels around it
+    (issue 12: the rigid step's dots were a quarter of its kernels)."""
+    return jnp.sum(A * x[..., None, :], axis=-1)
 
 
 def skew(w):
@@ -32,10 +36,21 @@ def skew(w):
                       jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
+def cross3(a, b):
+    """Cross products a x b (..., 3) by the component formula of ``jnp.cross`` (the same
+    values, bit for bit), stacked on the last axis: ``jnp.cross`` stacks on a new first
+    axis and moves it back, a transpose that XLA compiles as a kernel of its own for
+    every (N, 3) operand (issue 12). JAX's derivative rules (use :func:`cross` where reverse
+    mode goes through it)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 @jax.custom_jvp
 def cross(a, b):
     """Cross products a x b (..., 3) (leading axes broadcast); the value of ``jnp.cross``."""
-    return jnp.cross(a, b)
+    return cross3(a, b)
 
 
 @cross.defjvp
@@ -50,7 +65,7 @@ def inv3(A):
     """Inverse of 3 x 3 matrices (..., 3, 3) by cofactors (cheaper than LAPACK on CPU);
     derivative d(A^-1) = -A^-1 dA A^-1."""
     a0, a1, a2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
-    rows = jnp.stack([jnp.cross(a1, a2), jnp.cross(a2, a0), jnp.cross(a0, a1)], axis=-2)
+    rows = jnp.stack([cross3(a1, a2), cross3(a2, a0), cross3(a0, a1)], axis=-2)
     det = jnp.sum(a0 * rows[..., 0, :], axis=-1)
     return rows / det[..., None, None]
 
@@ -99,7 +114,7 @@ def forward_jacobian(fun):
         basis = jnp.eye(flat.size, dtype=dtype)
         out, jac = jax.vmap(lambda e: jax.jvp(g, (flat,), (e,)), out_axes=(None, -1))(basis)
         dx = jnp.concatenate([jnp.asarray(tangents[i]).reshape(-1).astype(dtype) for i in live])
-        tan = jax.tree_util.tree_map(lambda J: (J @ dx.astype(J.dtype)), jac)
+        tan = jax.tree_util.tree_map(lambda J: jnp.sum(J * dx.astype(J.dtype), axis=-1), jac)
         return out, tan
 
     f.defjvp(rule, symbolic_zeros=True)

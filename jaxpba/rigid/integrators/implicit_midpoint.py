@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from ...integrators import Integrator, register
 from .. import quat
 from ..state import RigidState
-from ..vec3 import forward_jacobian, inv3
+from ..vec3 import cross3, forward_jacobian, inv3
 from .common import kick, mv, next_cache, skew
 
 __all__ = ["ImplicitMidpoint", "implicit_midpoint_step", "free_rotation_midpoint", "NEWTON_ITERATIONS"]
@@ -83,7 +83,7 @@ class ImplicitMidpoint(Integrator):
 
 def _residual(inv_inertia, Lb, h, Y):
     Mm = 0.5 * (Lb + Y)
-    return Y - Lb - h[..., None] * jnp.cross(Mm, mv(inv_inertia, Mm))
+    return Y - Lb - h[..., None] * cross3(Mm, mv(inv_inertia, Mm))
 
 
 def _residual_jacobian(inv_inertia, Lb, h, Y):
@@ -109,7 +109,7 @@ def _midpoint_momentum(inv_inertia, Lb, h, iterations, tol):
         Y = Y - mv(inv3(_residual_jacobian(inv_inertia, Lb, h, Y)), _residual(inv_inertia, Lb, h, Y))
         return Y, k + 1, err(Y)
 
-    Y0 = Lb + h[..., None] * jnp.cross(Lb, mv(inv_inertia, Lb))      # explicit Euler guess
+    Y0 = Lb + h[..., None] * cross3(Lb, mv(inv_inertia, Lb))      # explicit Euler guess
     Y, _, _ = jax.lax.while_loop(cond, body, (Y0, jnp.asarray(0, jnp.int32), err(Y0)))
     return Y
 
