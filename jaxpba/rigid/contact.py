@@ -134,25 +134,27 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     IrT = mv(Iinv, cross(r[:, None, :], T))      # (N, 2, 3)
     rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
 
+    dot = lambda a, b: jnp.sum(a * b, axis=-1)
+
     def point(c, row):
         v, w, dv, dw = c[0], c[1], c[2], c[3]
         rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
-        lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - vc @ nk), 0.0), 0.0)
+        lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
         d = lnew - ln_k
         v = v + minv * d * nk
         w = w + Irn_k * d
         vc = v + cross(w, rk)
-        lt_new = lt_k - ktk * (Tk @ vc)
+        lt_new = lt_k - ktk * dot(Tk, vc)
         mag = safe_norm(lt_new)
         lim = mu * lnew
         lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
         dlt = lt_new - lt_k
-        v = v + minv * (dlt @ Tk)
-        w = w + dlt @ IrT_k
+        v = v + minv * dot(dlt, Tk.T)
+        w = w + dot(dlt, IrT_k.T)
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
-        lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - vc @ nk), 0.0), 0.0)
+        lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
         dp = lp - lp_k
         c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
         return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
