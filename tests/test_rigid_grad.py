@@ -62,3 +62,21 @@ def test_quaternion_maps_have_finite_gradients_at_identity():
     *_, lw, R, R2 = checks(w)
     np.testing.assert_allclose(lw, w, atol=1e-12)
     np.testing.assert_allclose(R2, R, atol=1e-12)
+
+
+def test_vec3_helpers_match_jnp():
+    # the fusable forms of the step's 3-vector algebra: the values of jnp.cross / einsum bit
+    # for bit, reverse-mode gradients those of the jnp forms
+    from jaxpba.rigid.vec3 import cross, cross3, mv
+    rng = np.random.default_rng(0)
+    a, b = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.normal(size=(5, 3)))
+    A = jnp.asarray(rng.normal(size=(5, 3, 3)))
+    assert np.array_equal(np.asarray(cross3(a, b)), np.asarray(jnp.cross(a, b)))
+    assert np.array_equal(np.asarray(cross3(a[:, None], b[None])), np.asarray(jnp.cross(a[:, None], b[None])))
+    np.testing.assert_allclose(mv(A, a), jnp.einsum("...ij,...j->...i", A, a), rtol=1e-15, atol=1e-15)
+    w = jnp.asarray(rng.normal(size=(5, 3)))
+    ours = jax.grad(lambda *x: jnp.sum(w * mv(x[0], cross(x[1], x[2]))), argnums=(0, 1, 2))(A, a, b)
+    ref = jax.grad(lambda *x: jnp.sum(w * jnp.einsum("...ij,...j->...i", x[0], jnp.cross(x[1], x[2]))),
+                   argnums=(0, 1, 2))(A, a, b)
+    for u, v in zip(ours, ref):
+        np.testing.assert_allclose(u, v, rtol=1e-13, atol=1e-14)
