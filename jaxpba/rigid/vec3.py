@@ -19,6 +19,7 @@ from jax.custom_derivatives import SymbolicZero
 __all__ = ["cross", "cross3", "skew", "mv", "inv3", "forward_jacobian"]
 
 
+@jax.jit
 def mv(A, x):
     """Matrix-vector products (..., m, n) x (..., n) -> (..., m) (leading axes broadcast).
 
@@ -36,6 +37,7 @@ def skew(w):
                       jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
+@jax.jit
 def cross3(a, b):
     """Cross products a x b (..., 3) by the component formula of ``jnp.cross`` (the same
     values, bit for bit), stacked on the last axis: ``jnp.cross`` stacks on a new first
