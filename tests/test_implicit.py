@@ -67,7 +67,9 @@ def test_unconverged_steps_are_reported():
     # one Newton iteration cannot solve a stiff, nonlinear (edge-pinned, swinging) cloth
     # step; a 4 x 4 cloth is as nonlinear as a larger one and cheaper to run
     scene = jp.cloth(4, ks=1e8, dtype=np.float64)
-    integ = jp.ImplicitEuler(newton_iters=1)
+    # (the stiff-spring machinery, lattice factor and tensions, is not what is tested here:
+    # left out, the step compiles in a third of the time)
+    integ = jp.ImplicitEuler(newton_iters=1, precond="block_jacobi", primal_dual=False)
     with pytest.warns(RuntimeWarning, match=r"3 of 3 implicit steps did not converge \(first at step 1"):
         tr = jp.simulate(scene, scene.initial_state(), 1e-2, 3, integrator=integ)
     assert int(tr.stats.num_unconverged) == 3 and int(tr.stats.first_unconverged) == 1
@@ -237,7 +239,9 @@ def test_damped_cloth_gradient_uses_the_transposed_jacobian():
     implicit steps of a 4 x 4 damped cloth equals central differences (a solve with dg/dx
     itself was off by a factor of ~3.6 here)."""
     c = jp.cloth(4, ks=1e3, kd=0.5, dtype=np.float64)
-    integ = jp.ImplicitEuler(rtol=1e-11, cg_tol=1e-12)
+    # (a soft cloth: the lattice factor and the carried tensions are not needed, and left
+    # out the step compiles faster; the adjoint does not depend on how Newton got there)
+    integ = jp.ImplicitEuler(rtol=1e-11, cg_tol=1e-12, precond="block_jacobi", primal_dual=False)
 
     def loss(kd):
         sp = c.effects[0]
