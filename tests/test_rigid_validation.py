@@ -108,7 +108,8 @@ def test_body_and_scene_errors():
 
 
 def test_deprecated_names_warn_and_still_work():
-    with pytest.warns(DeprecationWarning, match="make_scene is deprecated"):
+    with pytest.warns(DeprecationWarning, match="make_scene is deprecated"), \
+            pytest.warns(DeprecationWarning, match="'stable' is deprecated; use 'implicit_midpoint'"):
         old = rb.make_scene([rb.sphere(1.0, mass=1.0)], integrator="stable")
     assert old.default_integrator == "implicit_midpoint"
     with pytest.warns(DeprecationWarning, match="'explicit' is deprecated; use 'explicit_gyroscopic'"):
