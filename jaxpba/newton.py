@@ -69,13 +69,18 @@ STEP_ULPS = 16.0
 class NewtonInfo(NamedTuple):
     """What a Newton solve did: ``iterations`` (int32), ``cg_iterations`` (int32, all CG
     iterations), ``residual`` (final |g| / scale), ``converged`` (bool) and ``fallback``
-    (int32: iterations whose step came from the residual fallback line search)."""
+    (int32: iterations whose step came from the residual fallback line search) and
+    ``floor`` (the residual's rounding floor at the last linearisation / scale: what
+    rounding x in this dtype leaves of the residual; above ``rtol`` no iterate of the
+    dtype can meet the tolerance by its residual, e.g. very stiff springs in float32;
+    0 where ``linearize`` gives no floor)."""
 
     iterations: jnp.ndarray
     cg_iterations: jnp.ndarray
     residual: jnp.ndarray
     converged: jnp.ndarray
     fallback: jnp.ndarray = 0
+    floor: jnp.ndarray = 0.0
 
 
 def check_settings(owner: str, *, max_iters=None, cg_maxiter=None, line_search=None, **tols) -> None:
@@ -177,11 +182,11 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
     has_dual = dual0 is not None
 
     def cond(c):
-        x, g, gn, e, sc, floored, it, ncg, nfb, stalled, lam = c
+        x, g, gn, e, sc, floored, it, ncg, nfb, stalled, _, lam = c
         return (it < max_iters) & (gn > thresh_of(sc)) & ~floored & ~stalled & jnp.isfinite(gn)
 
     def body(c):
-        x, g, gn, e, sc, _, it, ncg, nfb, _, lam = c
+        x, g, gn, e, sc, _, it, ncg, nfb, _, _, lam = c
         lin = linearize(x, lam) if has_dual else linearize(x)
         A, P = lin[0], lin[1]
         fl = jnp.asarray(lin[2], dtype) if len(lin) > 2 else jnp.zeros((), dtype)
@@ -259,13 +264,14 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         if has_dual:
             lam = lam_at(jnp.where(ok, a, 0.0))
         # (a step the line searches reject leaves x where it was: converged there if floored)
-        return xn, gnew, gnn, en, scale_at(xn), floored, it + 1, ncg + cginfo.iterations, nfb, ~ok & ~floored, lam
+        return (xn, gnew, gnn, en, scale_at(xn), floored, it + 1, ncg + cginfo.iterations, nfb, ~ok & ~floored,
+                fl / scale, lam)
 
     carry = (x0, g0, n0, e0, scale_at(x0), jnp.asarray(False), zero, zero, zero, jnp.asarray(False),
-             dual0 if has_dual else zero)
-    x, g, gn, _, sc, floored, it, ncg, nfb, _, _ = lax.while_loop(cond, body, carry)
+             jnp.zeros((), dtype), dual0 if has_dual else zero)
+    x, g, gn, _, sc, floored, it, ncg, nfb, _, flr, _ = lax.while_loop(cond, body, carry)
     return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / jnp.maximum(sc, tiny),
-                         converged=(gn <= thresh_of(sc)) | floored, fallback=nfb)
+                         converged=(gn <= thresh_of(sc)) | floored, fallback=nfb, floor=flr)
 
 
 def _hoist(fun, x):

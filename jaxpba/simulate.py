@@ -294,11 +294,12 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         n_bad = int(np.asarray(st.num_unconverged))
         if n_bad > 0:
             first, res = int(np.asarray(st.first_unconverged)), float(np.asarray(st.max_residual))
+            hint = _floor_hint(st, integrator, state)
             if check:
-                raise UnconvergedError(first, n_bad, res)
+                raise UnconvergedError(first, n_bad, res, hint)
             import warnings
             warnings.warn(f"simulate: {n_bad} of {steps} implicit steps did not converge (first at step {first}, "
-                          f"largest relative residual {res:.3g}); see traj.stats, or pass check=True to raise",
+                          f"largest relative residual {res:.3g}){hint}; see traj.stats, or pass check=True to raise",
                           RuntimeWarning, stacklevel=2)
     return traj
 
@@ -316,6 +317,10 @@ class SolverStats:
       max_residual: () largest final relative residual of any step.
       num_unconverged: () number of steps that did not converge.
       first_unconverged: () first step (1-based) that did not converge, -1 if none.
+      max_floor: () largest rounding floor of a step's residual relative to its force
+        scale (:class:`jaxpba.newton.NewtonInfo` ``floor``): where it exceeds the
+        integrator's ``rtol``, the dtype cannot resolve the forces to that tolerance
+        (e.g. ks = 1e8 N springs in float32), and the warning says so.
     """
 
     newton: jnp.ndarray
@@ -327,16 +332,44 @@ class SolverStats:
     max_residual: jnp.ndarray
     num_unconverged: jnp.ndarray
     first_unconverged: jnp.ndarray
+    max_floor: jnp.ndarray = 0.0
 
 
 class UnconvergedError(RuntimeError):
     """An implicit step's solver did not converge; ``.step`` is the first such step (1-based)."""
 
-    def __init__(self, step: int, count: int, residual: float):
+    def __init__(self, step: int, count: int, residual: float, hint: str = ""):
         self.step, self.count = int(step), int(count)
+        advice = "" if hint else "; raise newton_iters/cg_maxiter or lower dt"
         super().__init__(f"implicit solver did not converge first at step {self.step} ({self.count} unconverged "
-                         f"steps, largest relative residual {residual:.3g}); raise newton_iters/cg_maxiter or "
-                         f"lower dt")
+                         f"steps, largest relative residual {residual:.3g}){hint}{advice}")
+
+
+#: an unconverged run whose residual's rounding floor reaches this fraction of the forces
+#: is reported as one the dtype cannot resolve (below it, the rounding-floor stop with its
+#: few-ulp Newton steps can still certify a step, as float64 stiff cloth does at ~1e-6)
+FLOOR_HINT = 0.1
+
+
+def _floor_hint(stats: "SolverStats", integrator, state) -> str:
+    """The reason to add to an unconverged-steps message when the residual's rounding
+    floor (``stats.max_floor``, relative to the forces) is at least ``FLOOR_HINT`` and above
+    the integrator's ``rtol``: rounding noise of the positions is then comparable to the
+    forces themselves, and more iterations cannot help (e.g. ks = 1e8 N cloth in float32)."""
+    from . import integrators as _integrators
+    try:
+        rtol = float(getattr(_integrators.get(integrator), "rtol", 0.0))
+    except (ValueError, TypeError):
+        return ""
+    floor = float(np.asarray(stats.max_floor))
+    if not rtol > 0 or not floor >= max(rtol, FLOOR_HINT):
+        return ""
+    dtype = np.dtype(jnp.result_type(state.t))
+    fix = ("simulate in float64 (jax.config.update('jax_enable_x64', True), dtype=np.float64) or soften the "
+           "stiffest forces") if dtype.itemsize < 8 else "soften the stiffest forces or raise rtol"
+    return (f": in {dtype.name}, rounding the positions alone leaves a residual of {floor:.3g} of the forces "
+            f"({floor / rtol:.3g}x rtol = {rtol:g}; stiff forces on short lengths), so more iterations will not "
+            f"meet the tolerance; {fix}")
 
 
 from .integrators.base import Integrator as _IntegratorBase  # noqa: E402
@@ -398,7 +431,7 @@ def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, che
     i32 = jnp.int32
     rdt = jnp.result_type(state.t)
     zeros = (jnp.asarray(0, i32), jnp.asarray(0, i32), jnp.asarray(0.0, rdt), jnp.asarray(0, i32),
-             jnp.asarray(-1, i32))
+             jnp.asarray(-1, i32), jnp.asarray(0.0, rdt))
 
     def one(carry):
         s, bad, k, st = carry
@@ -412,11 +445,12 @@ def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, che
         if check:
             bad = jnp.where((bad < 0) & ~_all_finite(s), k, bad)
         if with_stats and info is not None:
-            nw, ncg, res, nun, first = st
+            nw, ncg, res, nun, first, flo = st
             conv = info.converged
             st = (nw + info.iterations.astype(i32), ncg + info.cg_iterations.astype(i32),
                   jnp.maximum(res, jnp.where(jnp.isfinite(info.residual), info.residual, jnp.inf).astype(rdt)),
-                  nun + (~conv).astype(i32), jnp.where((first < 0) & ~conv, k, first))
+                  nun + (~conv).astype(i32), jnp.where((first < 0) & ~conv, k, first),
+                  jnp.maximum(flo, jnp.asarray(info.floor, rdt)))
         return s, bad, k, st
 
     emit_save = save if save is not None else (lambda s: s)
@@ -445,7 +479,8 @@ def _simulate_impl(scene, state, dt, *, steps, integrator, save_every, save, che
             per = [jnp.zeros((0,), i32)] * 3
             per_res = jnp.zeros((0,), rdt)
         stats = SolverStats(newton=per[0], cg=per[1], residual=per_res, unconverged=per[2], total_newton=tot[0],
-                            total_cg=tot[1], max_residual=tot[2], num_unconverged=tot[3], first_unconverged=tot[4])
+                            total_cg=tot[1], max_residual=tot[2], num_unconverged=tot[3], first_unconverged=tot[4],
+                            max_floor=tot[5])
     return Trajectory.from_scan(state, frames_out, carry[0], carry[1], save, stats=stats)
 
 

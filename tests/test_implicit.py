@@ -295,3 +295,26 @@ def test_failed_adjoint_solve_gives_nan_not_a_wrong_gradient():
     exact = float(jnp.sum(jnp.linalg.solve(A, b)))
     np.testing.assert_allclose(float(jax.grad(solve)(2.0, 100)), exact, rtol=1e-8)
     assert np.isnan(float(jax.grad(solve)(2.0, 1)))
+
+
+def test_unresolvable_float32_stiffness_is_explained():
+    # ks = 1e8 N springs in float32: one ulp of a coordinate (~6e-8 m) stretches a spring by
+    # a force comparable to the particles' weights, so no float32 state balances the forces to
+    # rtol; the warning says so and names float64, instead of only counting unconverged
+    # steps (the float64 run of the same scene has a floor orders of magnitude lower)
+    integ = jp.ImplicitEuler(rtol=1e-4, newton_iters=4, precond="block_jacobi", primal_dual=False)
+    scene = jp.cloth(4, ks=1e8, dtype=np.float32)
+    with pytest.warns(RuntimeWarning, match=r"in float32, rounding the positions alone leaves a residual of .* "
+                                            r"simulate in float64"):
+        tr = jp.simulate(scene, scene.initial_state(), 1e-2, 2, integrator=integ)
+    assert float(tr.stats.max_floor) > 0.1
+    with pytest.raises(UnconvergedError, match="rounding the positions alone"):
+        jp.simulate(scene, scene.initial_state(), 1e-2, 2, integrator=integ, check=True)
+    # float64, the same 4 Newton iterations (too few without the stiff-spring machinery):
+    # unconverged too, but for want of iterations, and the message does not blame rounding
+    s64 = jp.cloth(4, ks=1e8, dtype=np.float64)
+    with pytest.warns(RuntimeWarning, match="did not converge") as rec:
+        tr64 = jp.simulate(s64, s64.initial_state(), 1e-2, 2, integrator=jp.ImplicitEuler(
+            newton_iters=4, precond="block_jacobi", primal_dual=False), save_every=2)
+    assert not any("rounding" in str(w.message) for w in rec)
+    assert 0 < float(tr64.stats.max_floor) < 1e-4
