@@ -120,6 +120,7 @@ def bench_stiff_cloth(n=32, steps=20, dt=1e-2, ks=1e8, dtypes=(np.float64, np.fl
                "rtol": integ.rtol, "ms_per_step": 1e3 * best / steps,
                "newton_per_step": int(st.total_newton) / steps, "cg_per_step": int(st.total_cg) / steps,
                "unconverged_steps": int(st.num_unconverged), "max_rel_residual": float(st.max_residual),
+               "max_rel_rounding_floor": float(st.max_floor),
                "compile_s": comp}
         log(f"fem: stiff cloth {n}x{n} ks={ks:g} {rec['dtype']}: {rec['ms_per_step']:.1f} ms/step, "
             f"{rec['newton_per_step']:.1f} Newton/step, {rec['cg_per_step']:.0f} CG/step, "
