@@ -99,30 +99,31 @@ def _tangents(n):
     return t1, cross(n, t1)
 
 
-def _eff_mass(minv, Iinv, r, d):
-    rd = cross(r, d)
-    return minv + jnp.sum(jnp.sum(rd[..., :, None] * Iinv, axis=-2) * rd, axis=-1)
-
-
 def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
     """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
     (dv, dw) of the split impulse (penetrating points only).
 
-    Everything that does not change during the sweeps (tangent frames, effective masses,
-    targets, the angular responses I^-1 (r x d)) is computed once; a sweep is a
+    Everything that does not change during the sweeps is computed once, for the three
+    directions d of each point's contact frame D = (n, t1, t2) (N, 3, 3) together (one
+    cross product, one matrix product, one sum): the angular responses I^-1 (r x d) and
+    effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). A sweep is a
     ``lax.scan`` over the points in order (Gauss-Seidel; not unrolled: compile time flat
-    in N) that reads each point's row and returns its accumulated impulses (normal,
-    2 friction, split; packed (N, 4)), so neither direction of differentiation indexes
-    into arrays. The point update is checkpointed and its carry packed (v, w, dv, dw as
-    one (4, 3) array): reverse mode then stacks one residual per point, not one per
-    intermediate (issue 12: each stacked residual was a kernel of its own).
+    in N) that reads each point's row (its frame, responses and masses as whole (3, 3)
+    and (3,) blocks, split inside the update: slicing them into separate scanned arrays
+    costs a copy kernel each) and returns its accumulated impulses (normal, 2 friction,
+    split; packed (N, 4)), so neither direction of differentiation indexes into arrays.
+    The point update is checkpointed and its carry packed (v, w, dv, dw as one (4, 3)
+    array): reverse mode then stacks one residual per point, not one per intermediate
+    (issue 12: each stacked residual was a kernel of its own; the shared frame took the
+    rigid throw's value-and-grad from 476 to 433 kernels).
     """
     t1, t2 = _tangents(n)
-    T = jnp.stack([t1, t2], -2)                          # (N, 2, 3) tangent frame
-    kn = 1.0 / _eff_mass(minv, Iinv, r, n)
-    kt = 1.0 / jnp.stack([_eff_mass(minv, Iinv, r, t1), _eff_mass(minv, Iinv, r, t2)], -1)    # (N, 2)
+    D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
+    rD = cross(r[:, None, :], D)                         # (N, 3, 3) r x d
+    IrD = mv(Iinv, rD)                                   # (N, 3, 3) angular responses I^-1 (r x d)
+    k = 1.0 / (minv + jnp.sum(IrD * rD, axis=-1))        # (N, 3) effective masses along d
     vn0 = jnp.sum(n * (v + cross(w, r)), axis=-1)
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
@@ -130,15 +131,14 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     active = mask > 0
     push_active = active & (gap < -slop)
-    Irn = mv(Iinv, cross(r, n))                    # (N, 3)
-    IrT = mv(Iinv, cross(r[:, None, :], T))      # (N, 2, 3)
-    rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
+    rows = (r, D, k, target, push_target, active, push_active, IrD)
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(c, row):
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
+        rk, Dk, k_k, tgt, ptgt, act, pact, IrD_k, a_k = row
+        nk, Tk, knk, ktk, Irn_k, IrT_k = Dk[0], Dk[1:], k_k[0], k_k[1:], IrD_k[0], IrD_k[1:]
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
