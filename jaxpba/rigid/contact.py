@@ -108,16 +108,19 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     Everything that does not change during the sweeps is computed once, for the three
     directions d of each point's contact frame D = (n, t1, t2) (N, 3, 3) together (one
     cross product, one matrix product, one sum): the angular responses I^-1 (r x d) and
-    effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). A sweep is a
-    ``lax.scan`` over the points in order (Gauss-Seidel; not unrolled: compile time flat
-    in N) that reads each point's row (its frame, responses and masses as whole (3, 3)
-    and (3,) blocks, split inside the update: slicing them into separate scanned arrays
-    costs a copy kernel each) and returns its accumulated impulses (normal, 2 friction,
-    split; packed (N, 4)), so neither direction of differentiation indexes into arrays.
-    The point update is checkpointed and its carry packed (v, w, dv, dw as one (4, 3)
-    array): reverse mode then stacks one residual per point, not one per intermediate
-    (issue 12: each stacked residual was a kernel of its own; the shared frame took the
-    rigid throw's value-and-grad from 476 to 433 kernels).
+    effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). The ``iters`` sweeps
+    are one ``lax.scan`` over the iters * N point updates in order (Gauss-Seidel; not
+    unrolled: compile time flat in N and iters) over the point rows repeated ``iters``
+    times (its frame, responses and masses as whole (3, 3) and (3,) blocks, split inside
+    the update: slicing them into separate scanned arrays costs a copy kernel each). The
+    accumulated impulses (normal, 2 friction, split) travel in a first-in first-out
+    carry (N, 4): the update reads the oldest row (this point's, from the sweep before)
+    and appends its own, so no direction of differentiation indexes into arrays, and
+    there is one loop, not a loop of sweeps around a loop of points. The point update is
+    checkpointed and its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode
+    then stacks one residual per point, not one per intermediate (issue 12: each stacked
+    residual was a kernel of its own; the shared frame and the single loop took the
+    rigid throw's value-and-grad from 476 to 409 kernels).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
@@ -135,9 +138,11 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
-    def point(c, row):
+    def point(carry, row):
+        c, buf = carry
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        rk, Dk, k_k, tgt, ptgt, act, pact, IrD_k, a_k = row
+        rk, Dk, k_k, tgt, ptgt, act, pact, IrD_k = row
+        a_k = buf[0]
         nk, Tk, knk, ktk, Irn_k, IrT_k = Dk[0], Dk[1:], k_k[0], k_k[1:], IrD_k[0], IrD_k[1:]
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
@@ -157,16 +162,13 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
         dp = lp - lp_k
         c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
-        return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
-
-    def sweep(carry, _):
-        c, acc = carry
-        c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + (acc,))
-        return (c, acc), None
+        a = jnp.concatenate([lnew[None], lt_new, lp[None]])
+        return (c, jnp.concatenate([buf[1:], a[None]])), None
 
     N = gap.shape[0]
     c0 = jnp.stack([v, w, jnp.zeros(3, gap.dtype), jnp.zeros(3, gap.dtype)])
-    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, 4), gap.dtype)), None, length=iters)
+    tiled = tuple(jnp.broadcast_to(x, (iters,) + x.shape).reshape((iters * N,) + x.shape[1:]) for x in rows)
+    (c, _), _ = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), (c0, jnp.zeros((N, 4), gap.dtype)), tiled)
     v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
