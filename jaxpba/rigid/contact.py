@@ -111,8 +111,9 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). The ``iters`` sweeps
     are one ``lax.scan`` over the iters * N point updates in order (Gauss-Seidel; not
     unrolled: compile time flat in N and iters) over the point rows repeated ``iters``
-    times (its frame, responses and masses as whole (3, 3) and (3,) blocks, split inside
-    the update: slicing them into separate scanned arrays costs a copy kernel each). The
+    times, packed as (N, 7, 3) (lever, frame, responses), (N, 5) (effective masses,
+    velocity and split targets) and (N, 2) (active flags) and split inside the update
+    (each scanned array costs copy and accumulator kernels of its own). The
     accumulated impulses (normal, 2 friction, split) travel in a first-in first-out
     carry (N, 4): the update reads the oldest row (this point's, from the sweep before)
     and appends its own, so no direction of differentiation indexes into arrays, and
@@ -120,7 +121,7 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     checkpointed and its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode
     then stacks one residual per point, not one per intermediate (issue 12: each stacked
     residual was a kernel of its own; the shared frame and the single loop took the
-    rigid throw's value-and-grad from 476 to 409 kernels).
+    rigid throw's value-and-grad from 476 to 378 kernels).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
@@ -134,16 +135,18 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     active = mask > 0
     push_active = active & (gap < -slop)
-    rows = (r, D, k, target, push_target, active, push_active, IrD)
+    rows = (jnp.concatenate([r[:, None], D, IrD], -2), jnp.concatenate([k, target[:, None], push_target[:, None]], -1),
+            jnp.stack([active, push_active], -1))
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(carry, row):
         c, buf = carry
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        rk, Dk, k_k, tgt, ptgt, act, pact, IrD_k = row
+        G, k_k, flags = row
         a_k = buf[0]
-        nk, Tk, knk, ktk, Irn_k, IrT_k = Dk[0], Dk[1:], k_k[0], k_k[1:], IrD_k[0], IrD_k[1:]
+        rk, nk, Tk, Irn_k, IrT_k = G[0], G[1], G[2:4], G[4], G[5:7]
+        knk, ktk, tgt, ptgt, act, pact = k_k[0], k_k[1:3], k_k[3], k_k[4], flags[0], flags[1]
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
