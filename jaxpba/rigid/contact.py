@@ -111,9 +111,10 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). The ``iters`` sweeps
     are one ``lax.scan`` over the iters * N point updates in order (Gauss-Seidel; not
     unrolled: compile time flat in N and iters) over the point rows repeated ``iters``
-    times, packed as (N, 7, 3) (lever, frame, responses), (N, 5) (effective masses,
-    velocity and split targets) and (N, 2) (active flags) and split inside the update
-    (each scanned array costs copy and accumulator kernels of its own). The
+    times, packed as one (N, 9, 3) array (lever r, frame n, t1, t2, responses
+    I^-1 (r x d), effective masses (kn, kt1, kt2), then (velocity target, split target,
+    0)) and the (N, 2) active flags, and split inside the update (each scanned array
+    costs copy and accumulator kernels of its own). The
     accumulated impulses (normal, 2 friction, split) travel in a first-in first-out
     carry (N, 4): the update reads the oldest row (this point's, from the sweep before)
     and appends its own, so no direction of differentiation indexes into arrays, and
@@ -121,7 +122,7 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     checkpointed and its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode
     then stacks one residual per point, not one per intermediate (issue 12: each stacked
     residual was a kernel of its own; the shared frame and the single loop took the
-    rigid throw's value-and-grad from 476 to 378 kernels).
+    rigid throw's value-and-grad from 476 to 370 kernels).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
@@ -135,18 +136,18 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     active = mask > 0
     push_active = active & (gap < -slop)
-    rows = (jnp.concatenate([r[:, None], D, IrD], -2), jnp.concatenate([k, target[:, None], push_target[:, None]], -1),
-            jnp.stack([active, push_active], -1))
+    tg = jnp.stack([target, push_target, jnp.zeros_like(target)], -1)
+    rows = (jnp.concatenate([r[:, None], D, IrD, k[:, None], tg[:, None]], -2), jnp.stack([active, push_active], -1))
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(carry, row):
         c, buf = carry
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        G, k_k, flags = row
+        G, flags = row
         a_k = buf[0]
         rk, nk, Tk, Irn_k, IrT_k = G[0], G[1], G[2:4], G[4], G[5:7]
-        knk, ktk, tgt, ptgt, act, pact = k_k[0], k_k[1:3], k_k[3], k_k[4], flags[0], flags[1]
+        knk, ktk, tgt, ptgt, act, pact = G[7, 0], G[7, 1:], G[8, 0], G[8, 1], flags[0], flags[1]
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
