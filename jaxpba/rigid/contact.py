@@ -107,28 +107,27 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
 
     Everything that does not change during the sweeps is computed once, for the three
     directions d of each point's contact frame D = (n, t1, t2) (N, 3, 3) together (one
-    cross product, one matrix product, one sum): the angular responses I^-1 (r x d) and
-    effective masses 1 / (1/M + (r x d) . I^-1 (r x d)) (N, 3). The ``iters`` sweeps
-    are one ``lax.scan`` over the iters * N point updates in order (Gauss-Seidel; not
-    unrolled: compile time flat in N and iters) over the point rows repeated ``iters``
-    times, packed as one (N, 9, 3) array (lever r, frame n, t1, t2, responses
-    I^-1 (r x d), effective masses (kn, kt1, kt2), then (velocity target, split target,
-    0)) and the (N, 2) active flags, and split inside the update (each scanned array
-    costs copy and accumulator kernels of its own). The
-    accumulated impulses (normal, 2 friction, split) travel in a first-in first-out
-    carry (N, 4): the update reads the oldest row (this point's, from the sweep before)
-    and appends its own, so no direction of differentiation indexes into arrays, and
-    there is one loop, not a loop of sweeps around a loop of points. The point update is
-    checkpointed and its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode
-    then stacks one residual per point, not one per intermediate (issue 12: each stacked
-    residual was a kernel of its own; the shared frame and the single loop took the
-    rigid throw's value-and-grad from 476 to 370 kernels).
+    cross product, one matrix product, one sum; issue 12: three separate effective
+    masses and two response products were 21 more kernels in the rigid throw's
+    value-and-grad): the angular responses I^-1 (r x d) and effective masses
+    1 / (1/M + (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in
+    order (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's
+    row and returns its accumulated impulses (normal, 2 friction, split; packed (N, 4)),
+    so neither direction of differentiation indexes into arrays. The rows are separate
+    arrays, sliced here: slicing packed blocks inside the update cut kernels further
+    (433) but kept XLA from unrolling the point loop of the forward pass, which then ran
+    3.5x slower; one flat loop over all iters * N updates (370 kernels) ran the
+    value-and-grad 2x and the forward 8x slower. The point update is checkpointed and
+    its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode then stacks one
+    residual per point, not one per intermediate (each stacked residual was a kernel of
+    its own).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
     rD = cross(r[:, None, :], D)                         # (N, 3, 3) r x d
     IrD = mv(Iinv, rD)                                   # (N, 3, 3) angular responses I^-1 (r x d)
     k = 1.0 / (minv + jnp.sum(IrD * rD, axis=-1))        # (N, 3) effective masses along d
+    T, kn, kt, Irn, IrT = D[:, 1:], k[:, 0], k[:, 1:], IrD[:, 0], IrD[:, 1:]
     vn0 = jnp.sum(n * (v + cross(w, r)), axis=-1)
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
@@ -136,18 +135,13 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
     active = mask > 0
     push_active = active & (gap < -slop)
-    tg = jnp.stack([target, push_target, jnp.zeros_like(target)], -1)
-    rows = (jnp.concatenate([r[:, None], D, IrD, k[:, None], tg[:, None]], -2), jnp.stack([active, push_active], -1))
+    rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
-    def point(carry, row):
-        c, buf = carry
+    def point(c, row):
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        G, flags = row
-        a_k = buf[0]
-        rk, nk, Tk, Irn_k, IrT_k = G[0], G[1], G[2:4], G[4], G[5:7]
-        knk, ktk, tgt, ptgt, act, pact = G[7, 0], G[7, 1:], G[8, 0], G[8, 1], flags[0], flags[1]
+        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
         ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
@@ -166,13 +160,16 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
         dp = lp - lp_k
         c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
-        a = jnp.concatenate([lnew[None], lt_new, lp[None]])
-        return (c, jnp.concatenate([buf[1:], a[None]])), None
+        return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
+
+    def sweep(carry, _):
+        c, acc = carry
+        c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + (acc,))
+        return (c, acc), None
 
     N = gap.shape[0]
     c0 = jnp.stack([v, w, jnp.zeros(3, gap.dtype), jnp.zeros(3, gap.dtype)])
-    tiled = tuple(jnp.broadcast_to(x, (iters,) + x.shape).reshape((iters * N,) + x.shape[1:]) for x in rows)
-    (c, _), _ = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), (c0, jnp.zeros((N, 4), gap.dtype)), tiled)
+    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, 4), gap.dtype)), None, length=iters)
     v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
