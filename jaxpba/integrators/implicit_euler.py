@@ -255,6 +255,30 @@ def _force_scale(system, x, v, t, ctx, free):
     return out
 
 
+def _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy, gradient):
+    """Newton's starting point: the predictor ``x_pred`` or the predictor moved by the
+    constant forces' free acceleration, ``x_pred + dt^2 M^-1 f_c`` on the free particles
+    (``f_c``: the forces of effects without a linearisation, gravity; the exact solution
+    of a free fall), whichever has the lower merit (energy, else residual norm). The
+    guess moves no particle that a stiffness couples (no stiff effect sees a different
+    configuration than a rigid shift would give), so it costs two merit evaluations and
+    saves the Newton iterations that rediscover the fall. x_pred where no effect applies
+    a constant force."""
+    const = []
+    for e in system.effects:
+        f = e.force(x_pred, v0, t1, ctx)
+        if f is not None and e.linearize(x_pred, v0, t1, ctx) is None and not _reads_velocity(e, x_pred, t1, ctx):
+            const.append(f.astype(x_pred.dtype))
+    if not const:
+        return x_pred
+    x_c = x_pred + free * sum(const) / Mh
+    if energy is not None:
+        better = energy(x_c)[0] < energy(x_pred)[0]
+    else:
+        better = jnp.sum(gradient(x_c) ** 2) < jnp.sum(gradient(x_pred) ** 2)
+    return jnp.where(better, x_c, x_pred)
+
+
 #: the relative tolerance never goes below this many machine epsilons of the state dtype
 RTOL_FLOOR_EPS = 500.0
 #: the residual's rounding floor in units of ``eps |A| |x|`` (see :func:`rounding_floor`)
@@ -404,7 +428,8 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         inertia = jnp.sqrt(jnp.sum((free * Mh * (x - x_pred)) ** 2))
         here = jnp.maximum(_force_scale(system, x, (x - x0) / dt, t1, ctx, free), inertia)
         return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
-    x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
+    x_start = _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy if use_energy else None, gradient)
+    x1, info = _newton.root(gradient, linearize, x_start, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
