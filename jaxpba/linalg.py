@@ -32,11 +32,13 @@ __all__ = ["CGInfo", "pcg", "solve_spd", "tree_dot", "tree_axpy"]
 
 class CGInfo(NamedTuple):
     """What a CG solve did: ``iterations`` (int32), ``residual`` (|r| / |b|, or |r| when
-    b = 0) and ``converged`` (bool: the tolerance was met)."""
+    b = 0), ``converged`` (bool: the tolerance was met) and ``negative`` (bool: a search
+    direction of non-positive curvature ``p.Ap <= 0`` met, with ``stop_negative``)."""
 
     iterations: jnp.ndarray
     residual: jnp.ndarray
     converged: jnp.ndarray
+    negative: jnp.ndarray = False
 
 
 def tree_dot(a, b):
@@ -55,7 +57,7 @@ def _sub(a, b):
 
 
 def pcg(matvec: Callable, b, precond: Optional[Callable] = None, x0=None, *, tol=1e-8, atol=0.0,
-        maxiter: int = 200):
+        maxiter: int = 200, stop_negative=False):
     """Solve ``A x = b`` for symmetric positive (semi-)definite A given as ``matvec``.
 
     Args:
@@ -65,6 +67,10 @@ def pcg(matvec: Callable, b, precond: Optional[Callable] = None, x0=None, *, tol
       x0: initial guess (default 0).
       tol, atol: stop at ``|r| <= max(tol |b|, atol)``.
       maxiter: iteration cap (>= 1).
+      stop_negative: (bool, may be traced) stop at the first direction of non-positive
+        curvature (or a non-positive ``r.z``: an indefinite preconditioner), keeping the
+        iterate reached before it (truncated CG, for Newton matrices that may be
+        indefinite); reported as ``CGInfo.negative``.
     Returns:
       ``(x, CGInfo)``.
     """
@@ -76,15 +82,18 @@ def pcg(matvec: Callable, b, precond: Optional[Callable] = None, x0=None, *, tol
     bn = jnp.sqrt(tree_dot(b, b))
     stop = jnp.maximum(tol * bn, atol) ** 2
 
+    stop_neg = jnp.asarray(stop_negative, bool)
+
     def cond(c):
-        _, r, _, _, rz, k = c
-        return (k < maxiter) & (tree_dot(r, r) > stop) & (rz > 0)
+        _, r, _, _, rz, k, neg = c
+        return (k < maxiter) & (tree_dot(r, r) > stop) & (rz > 0) & ~neg
 
     def body(c):
-        x, r, z, p, rz, k = c
+        x, r, z, p, rz, k, _ = c
         Ap = matvec(p)
         pAp = tree_dot(p, Ap)
         ok = pAp > 0
+        pp = tree_dot(p, p)
         alpha = jnp.where(ok, rz / jnp.where(ok, pAp, 1.0), 0.0)
         x = tree_axpy(alpha, p, x)
         r = tree_axpy(-alpha, Ap, r)
@@ -92,12 +101,16 @@ def pcg(matvec: Callable, b, precond: Optional[Callable] = None, x0=None, *, tol
         rz_new = tree_dot(r, z)
         beta = jnp.where(rz > 0, rz_new / jnp.where(rz > 0, rz, 1.0), 0.0)
         p = tree_axpy(beta, p, z)
-        return x, r, z, p, rz_new, k + 1
+        # (pAp is finite and <= 0 only on a direction of negative curvature; a zero p
+        # means b was solved already, and r.z < 0 an indefinite preconditioner)
+        neg = stop_neg & ((~ok & (pp > 0)) | (rz_new < 0) | ~jnp.isfinite(pAp))
+        return x, r, z, p, rz_new, k + 1, neg
 
-    x, r, _, _, _, k = lax.while_loop(cond, body, (x, r, z, z, rz, jnp.asarray(0, jnp.int32)))
+    neg0 = stop_neg & ((rz < 0) | ~jnp.isfinite(rz))
+    x, r, _, _, _, k, neg = lax.while_loop(cond, body, (x, r, z, z, rz, jnp.asarray(0, jnp.int32), neg0))
     rn2 = tree_dot(r, r)
     rel = jnp.sqrt(rn2) / jnp.where(bn > 0, bn, 1.0)
-    return x, CGInfo(iterations=k, residual=rel, converged=rn2 <= stop)
+    return x, CGInfo(iterations=k, residual=rel, converged=rn2 <= stop, negative=neg)
 
 
 def solve_spd(matvec: Callable, b, precond: Optional[Callable] = None, x0=None, *, tol=1e-8, atol=0.0,

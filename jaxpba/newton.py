@@ -37,6 +37,16 @@ root of ``gradient(x)`` (a force-like residual, [N]) by Newton's method:
   it: a 32 x 32 cloth with ks = 1e8 N leaves a float64 floor of ~4e-4 of its forces and
   Newton steps of ~1e-13 m from it (200 ulps: noise reaching the soft bending modes),
   against a displacement of ~1e-3 m a step;
+* eigenvalue filter schedule (``filter_schedule = (abs_above, exact_below)``): the
+  Newton matrix's filter follows the relative residual ``|g| / scale``: above
+  ``abs_above`` the absolute values of the element Hessians' eigenvalues (an SPD model
+  that keeps the stiffness of compressed elements, which clamping at 0 flattens into
+  overlong steps), below ``exact_below`` the exact Hessian (quadratic convergence where
+  clamping leaves a linear rate of ~0.1 per iteration at a compressed equilibrium),
+  clamped in between. ``linearize`` is then called with ``filter=`` a traced int32
+  (0 absolute, 1 clamped, 2 exact). An exact iteration whose CG meets negative curvature
+  or whose line search fails is a lost iteration, not a failure: the exact filter is off
+  for the rest of the solve, and the next iteration linearises clamped at the same x;
 * primal-dual (``dual0``, ``dual_residual``): the iteration may carry dual variables
   (spring tensions) that only the Newton matrix sees, updated by each step's
   linearisation, with a line search that also accepts a trial lowering one of the
@@ -112,7 +122,8 @@ def _row_max(a):
 def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Callable] = None,
              scale=None, step_bound: Optional[Callable] = None, max_iters: int = 20, rtol=1e-6, atol=0.0,
              cg_tol=1e-10, cg_maxiter: int = 500, eta_max=1e-2, line_search: int = 8, max_step=math.inf,
-             armijo=1e-4, dual0=None, dual_residual: Optional[Callable] = None, step_rtol=0.0):
+             armijo=1e-4, dual0=None, dual_residual: Optional[Callable] = None, step_rtol=0.0,
+             filter_schedule=None):
     """Projected Newton from ``x0``; returns ``(x, NewtonInfo)`` (see the module docstring).
 
     Args:
@@ -147,6 +158,9 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
       step_rtol: the rounding-floor stop also accepts a Newton step of at most this
         fraction of the displacement ``x - x0`` the iteration made (default 0: only the
         ``STEP_ULPS`` rule; see the module docstring).
+      filter_schedule: None, or ``(abs_above, exact_below)`` relative residuals: the
+        Newton matrix's eigenvalue filter by residual (module docstring); ``linearize``
+        then takes a ``filter`` keyword.
     """
     dtype = x0.dtype
     eps = jnp.finfo(dtype).eps
@@ -177,12 +191,19 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
     has_dual = dual0 is not None
 
     def cond(c):
-        x, g, gn, e, sc, floored, it, ncg, nfb, stalled, lam = c
+        x, g, gn, e, sc, floored, it, ncg, nfb, stalled, lam, _ = c
         return (it < max_iters) & (gn > thresh_of(sc)) & ~floored & ~stalled & jnp.isfinite(gn)
 
     def body(c):
-        x, g, gn, e, sc, _, it, ncg, nfb, _, lam = c
-        lin = linearize(x, lam) if has_dual else linearize(x)
+        x, g, gn, e, sc, _, it, ncg, nfb, _, lam, no_exact = c
+        kw = {}
+        if filter_schedule is not None:
+            rel = gn / jnp.maximum(sc, tiny)
+            exact = (rel < filter_schedule[1]) & ~no_exact
+            kw["filter"] = jnp.where(rel > filter_schedule[0], 0, jnp.where(exact, 2, 1)).astype(jnp.int32)
+        else:
+            exact = jnp.asarray(False)
+        lin = linearize(x, lam, **kw) if has_dual else linearize(x, **kw)
         A, P = lin[0], lin[1]
         fl = jnp.asarray(lin[2], dtype) if len(lin) > 2 else jnp.zeros((), dtype)
         thresh = thresh_of(sc) + fl
@@ -190,7 +211,7 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         eta = jnp.minimum(eta_max, gn / scale)
         eta = jnp.maximum(eta, 0.3 * thresh / jnp.maximum(gn, tiny))
         eta = jnp.clip(eta, cg_tol, eta_max)
-        dx, cginfo = pcg(A, -g, P, tol=eta, maxiter=cg_maxiter)
+        dx, cginfo = pcg(A, -g, P, tol=eta, maxiter=cg_maxiter, stop_negative=exact)
         dx = jnp.where(jnp.isfinite(dx), dx, 0.0)
         smax = _row_max(dx)
         # at the rounding floor: the residual is what rounding x leaves and Newton's own
@@ -258,12 +279,17 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         nfb = nfb + used.astype(jnp.int32)
         if has_dual:
             lam = lam_at(jnp.where(ok, a, 0.0))
-        # (a step the line searches reject leaves x where it was: converged there if floored)
-        return xn, gnew, gnn, en, scale_at(xn), floored, it + 1, ncg + cginfo.iterations, nfb, ~ok & ~floored, lam
+        # (a step the line searches reject leaves x where it was: converged there if floored;
+        # an exact-Hessian iteration that met negative curvature or found no step turns the
+        # exact filter off, and a rejected one is retried clamped from the same x)
+        lost = exact & ~ok
+        no_exact = no_exact | (exact & (cginfo.negative | ~ok))
+        return (xn, gnew, gnn, en, scale_at(xn), floored & ~lost, it + 1, ncg + cginfo.iterations, nfb,
+                ~ok & ~floored & ~lost, lam, no_exact)
 
     carry = (x0, g0, n0, e0, scale_at(x0), jnp.asarray(False), zero, zero, zero, jnp.asarray(False),
-             dual0 if has_dual else zero)
-    x, g, gn, _, sc, floored, it, ncg, nfb, _, _ = lax.while_loop(cond, body, carry)
+             dual0 if has_dual else zero, jnp.asarray(False))
+    x, g, gn, _, sc, floored, it, ncg, nfb, _, _, _ = lax.while_loop(cond, body, carry)
     return x, NewtonInfo(iterations=it, cg_iterations=ncg, residual=gn / jnp.maximum(sc, tiny),
                          converged=(gn <= thresh_of(sc)) | floored, fallback=nfb)
 

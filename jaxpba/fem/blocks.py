@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from . import eigensystem as _eig
 
-__all__ = ["element_blocks", "blocks_from_hessians", "svd3"]
+__all__ = ["element_blocks", "filtered_blocks", "blocks_from_hessians", "svd3", "FILTER_ABS", "FILTER_CLAMP", "FILTER_NONE"]
 
 _R2 = 0.7071067811865476
 
@@ -139,8 +139,13 @@ def svd3(f):
     return U, s, V
 
 
-def _modes(psi, F, mu, lam, project):
-    """Eigenvalues (9 (E,)) and F-space modes: (U, V, QA) for the vertex maps."""
+#: eigenvalue filters of :func:`filtered_blocks` (a traced int32 picks one per call)
+FILTER_ABS, FILTER_CLAMP, FILTER_NONE = 0, 1, 2
+
+
+def _modes(psi, F, mu, lam, project, mode=None):
+    """Eigenvalues (9 (E,)) and F-space modes: (U, V, QA) for the vertex maps. ``mode``
+    (traced int32, overrides ``project``): the eigenvalue filter (``FILTER_*``)."""
     f = [[F[:, i, j] for j in range(3)] for i in range(3)]
     U, s, V = svd3(f)
     gs, A = _eig.sigma_derivatives(psi, jnp.stack(s, -1), mu, lam)     # (E, 3), (E, 3, 3)
@@ -160,17 +165,20 @@ def _modes(psi, F, mu, lam, project):
         twist = jnp.where(near_p, avg + A[:, i, j], (gs[:, i] + gs[:, j]) / jnp.where(near_p, 1.0, sp))
         vals += [flip, twist]
         pairs.append((i, j))
-    if project:
+    if mode is not None:
+        vals = [jnp.where(mode == FILTER_ABS, jnp.abs(v), jnp.where(mode == FILTER_CLAMP, jnp.maximum(v, 0.0), v))
+                for v in vals]
+    elif project:
         vals = [jnp.maximum(v, 0.0) for v in vals]
     return vals, U, V, QA, pairs
 
 
-def _blocks(psi, F, mu, lam, g, vol, project):
+def _blocks(psi, F, mu, lam, g, vol, project, mode=None):
     """(E, 4, 4, 3, 3) element blocks ``K_e[a, b]`` (see the module docstring). Arrays
     carry the element index last and small leading axes, combined by broadcasting
     products and explicit sums (no reductions, few operations: XLA CPU compiles and runs
     that well)."""
-    vals, U, V, QA, pairs = _modes(psi, F, mu, lam, project)
+    vals, U, V, QA, pairs = _modes(psi, F, mu, lam, project, mode)
     Um = [jnp.stack([U[r][m] for r in range(3)]) for m in range(3)]       # u_m: (3, E)
     Vr = [jnp.stack(V[j]) for j in range(3)]                              # row j of V: (3 m, E)
     G = jnp.moveaxis(g[:, 1:, :], 0, -1)                                  # (3 a, 3 j, E), a = 1..3
@@ -191,6 +199,17 @@ def _blocks(psi, F, mu, lam, g, vol, project):
     rest = jnp.concatenate([col0[:, None], jnp.swapaxes(R, 1, 2)], 1)     # (a, b, i, k, E), a >= 1
     out = jnp.concatenate([top[None], rest], 0)                           # (4, 4, 3, 3, E)
     return jnp.moveaxis(out, -1, 0)
+
+
+def filtered_blocks(psi, F, mu, lam, g, vol, mode):
+    """:func:`element_blocks` with the eigenvalue filter chosen at run time: ``mode`` (a
+    traced int32 ()) ``FILTER_ABS`` (|lam_k|: SPD, the better model far from equilibrium,
+    where clamping flattens the compressed elements' modes; Chen et al. 2024),
+    ``FILTER_CLAMP`` (max(lam_k, 0), as ``project=True``) or ``FILTER_NONE`` (the exact
+    Hessian; may be indefinite). For Newton matrices only: not differentiable (its inputs
+    are cut from the graph)."""
+    sg = jax.lax.stop_gradient
+    return _blocks(psi, sg(F), sg(mu), sg(lam), sg(g), sg(vol), True, jnp.asarray(mode, jnp.int32))
 
 
 def blocks_from_hessians(H, g, vol):

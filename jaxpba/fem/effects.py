@@ -114,6 +114,12 @@ class Elastic(Effect):
 
     conservative = True
     label = "elastic"
+    @property
+    def eigen_filter(self) -> bool:
+        """True where ``linearize``'s ``filter`` takes effect (static): projected
+        tetrahedra of the isotropic models (closed-form element blocks)."""
+        return bool(self.projected and self.mesh.dim == 3 and self.mesh.pattern is not None
+                    and self.material.model != "linear")
 
     @classmethod
     def create(cls, mesh: Mesh, material: Optional[Material] = None, *, model: str = "stable_neo_hookean",
@@ -141,15 +147,19 @@ class Elastic(Effect):
         p = self.projected if project is None else project
         return _stiff.stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p)
 
-    def linearize(self, x, v, t, ctx=None) -> Linearization:
+    def linearize(self, x, v, t, ctx=None, filter=None) -> Linearization:
         """The stiffness at x, built once: ``jvp(dx, dv) = -K dx`` (projected unless
-        ``projected=False``, then the exact per-element Hessians)."""
-        return Linearization(K=self.assembled_stiffness(x), x=x, pattern=self.mesh.pattern)
+        ``projected=False``, then the exact per-element Hessians). ``filter``: None, or a
+        traced int32 () choosing the projected blocks' eigenvalue filter
+        (:func:`jaxpba.fem.blocks.filtered_blocks`: 0 absolute, 1 clamped, 2 none; tets
+        of the isotropic models, clamped elsewhere), for implicit Euler's Newton matrix."""
+        return Linearization(K=self.assembled_stiffness(x, filter=filter), x=x, pattern=self.mesh.pattern)
 
-    def assembled_stiffness(self, x, *, project=None) -> _stiff.Stiffness:
+    def assembled_stiffness(self, x, *, project=None, filter=None) -> _stiff.Stiffness:
         """:meth:`stiffness` summed into the mesh's vertex-block pattern (for CG loops)."""
         p = self.projected if project is None else project
-        return _stiff.assembled_stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p)
+        return _stiff.assembled_stiffness(self.mesh, self.material, x[:, : self.mesh.dim], self.Fp_inv, project=p,
+                                          filter=filter if p else None)
 
     # -- added for the implicit solver (feasibility filter) --
     def feasible_step(self, x, dx, ctx=None, *, keep=0.1, halvings=12):

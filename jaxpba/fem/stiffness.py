@@ -190,26 +190,32 @@ def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiff
                      elements=mesh.elements, num_vertices=mesh.num_vertices)
 
 
-def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiffness:
+def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False, filter=None) -> Stiffness:
     """:func:`stiffness` in its assembled form (``Stiffness.assembled(mesh.pattern)``;
     unassembled where the mesh has no pattern). For tetrahedra of the isotropic models
     the element blocks come in closed form from the analytic eigensystem
     (:func:`jaxpba.fem.blocks.element_blocks`, equal to rounding, ~4x cheaper on XLA CPU);
-    the per-element ``H`` stays available (computed only where used)."""
+    the per-element ``H`` stays available (computed only where used). ``filter`` (a traced
+    int32 (), with ``project``): the eigenvalue filter of those blocks
+    (:func:`jaxpba.fem.blocks.filtered_blocks`: absolute, clamped or none; not
+    differentiable), ignored on the other paths (clamped there)."""
     K = stiffness(mesh, material, x, Fp_inv, project=project)
     if mesh.pattern is None:
         return K
     if mesh.dim != 3 or material.model == "linear":
         return K.assembled(mesh.pattern)
-    from .blocks import element_blocks
+    from .blocks import element_blocks, filtered_blocks
     F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv)
     g = K.g
     if Fp_inv is not None:          # Fe = F Fp^-1 = sum_a x_a (Fp^-T g_a)^T
         F = F @ Fp_inv
         g = g @ Fp_inv.astype(g.dtype)
     mu, lam = element_params(material, mesh.num_elements)
-    Ke = element_blocks(MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g,
-                        mesh.volume.astype(F.dtype), bool(project))
+    args = (MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g, mesh.volume.astype(F.dtype))
+    if project and filter is not None:
+        Ke = filtered_blocks(*args, filter)
+    else:
+        Ke = element_blocks(*args, bool(project))
     return K.with_blocks(Ke, mesh.pattern)
 
 

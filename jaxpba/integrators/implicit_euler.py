@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -308,7 +309,7 @@ PREDICTOR_SCALE_CAP = 100.0
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
                         cg_maxiter=500, line_search=8, max_step=1.0, merit="auto", primal_dual=True,
-                        precond="lattice"):
+                        precond="lattice", eigen_filter=(0.1, 0.01)):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
     ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
@@ -326,6 +327,12 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     the energy by far more than the step gains); the floor stop then also accepts a
     Newton step of at most ``rtol`` of the step's displacement. ``precond`` (static):
     ``"lattice"`` factors a lattice's springs exactly (:func:`lattice_precond`).
+    ``eigen_filter`` (static): None, or ``(abs_above, exact_below)``: the Newton matrix
+    of effects with an ``eigen_filter`` linearisation (FEM tetrahedra) filters their
+    element Hessians' eigenvalues by the relative residual, absolute values above
+    ``abs_above``, clamped at 0 in between, exact below ``exact_below``
+    (:func:`jaxpba.newton.minimize`'s ``filter_schedule``; falling soft box, 10k tets:
+    58 Newton iterations in 20 steps instead of 88 clamped).
     Other arguments as in :class:`ImplicitEuler`.
     """
     t1 = t + dt
@@ -382,12 +389,16 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         rcn = jnp.sqrt(sum(jnp.sum((r * jnp.ones_like(r)) ** 2) for r in rc))
         return jnp.sqrt(jnp.sum(g * g)), rcn
 
-    def linearize(x, lam=None):
+    filtered = [k for k, e in enumerate(system.effects) if getattr(e, "eigen_filter", False)] if eigen_filter else []
+
+    def linearize(x, lam=None, filter=None):
         v = (x - x0) / dt
         parts = []
         for k, e in enumerate(system.effects):
             if k in dual_ix:
                 parts.append(e.linearize(x, v, t1, ctx, tension=lam[dual_ix.index(k)]))
+            elif k in filtered and filter is not None:
+                parts.append(e.linearize(x, v, t1, ctx, filter=filter))
             else:
                 parts.append(e.linearize(x, v, t1, ctx))
         lin = SumLinearization(parts)
@@ -434,7 +445,8 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
                             dual0=lam0, dual_residual=mixed_residual if dual_ix else None,
-                            step_rtol=rtol if dual_ix else 0.0)
+                            step_rtol=rtol if dual_ix else 0.0,
+                            filter_schedule=tuple(float(a) for a in eigen_filter) if filtered else None)
     v1 = (x1 - x0) / dt
     return x1, v1, info
 
@@ -481,6 +493,9 @@ class ImplicitEuler(Integrator):
         primal-dual pair (see :func:`implicit_euler_step`); False: plain projected Newton.
       precond: ``"lattice"`` (an exact block-tridiagonal factor of a lattice's springs
         where the scene has one lattice, block Jacobi otherwise) or ``"block_jacobi"``.
+      eigen_filter: ``(abs_above, exact_below)`` relative residuals of the FEM element
+        Hessians' eigenvalue filter (absolute / clamped / exact, see
+        :func:`implicit_euler_step`), or None: clamped throughout (projected Newton).
     """
 
     newton_iters: int = 100
@@ -493,6 +508,7 @@ class ImplicitEuler(Integrator):
     merit: str = "auto"
     primal_dual: bool = True
     precond: str = "lattice"
+    eigen_filter: Optional[tuple] = (0.1, 0.01)
 
     name = "implicit_euler"
     order = 1
@@ -507,6 +523,9 @@ class ImplicitEuler(Integrator):
             raise ValueError(f"{owner}.max_step: must be > 0, got {self.max_step!r}")
         if self.precond not in ("lattice", "block_jacobi"):
             raise ValueError(f"{owner}.precond: expected 'lattice' or 'block_jacobi', got {self.precond!r}")
+        ef = self.eigen_filter
+        if ef is not None and not (len(ef) == 2 and all(float(a) >= 0 for a in ef)):
+            raise ValueError(f"{owner}.eigen_filter: expected None or (abs_above, exact_below) >= 0, got {ef!r}")
         if self.merit not in ("auto", "energy", "residual"):
             raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
 
@@ -514,7 +533,8 @@ class ImplicitEuler(Integrator):
         return implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
                                    atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
                                    line_search=self.line_search, max_step=self.max_step, merit=self.merit,
-                                   primal_dual=self.primal_dual, precond=self.precond)
+                                   primal_dual=self.primal_dual, precond=self.precond,
+                                   eigen_filter=self.eigen_filter)
 
     def advance(self, system, x0, v0, t, dt):
         x1, v1, _ = self.advance_with_info(system, x0, v0, t, dt)
