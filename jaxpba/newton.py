@@ -246,7 +246,7 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
             return ~ok & ((k <= line_search) | (has_energy & ~rmode))
 
         def ls_body(s):
-            a, k, ok, rmode, xn, gnew, gnn, en = s
+            a, k, ok, rmode, xn, gnew, gnn, en, sn = s
             switch = (k > line_search) & has_energy          # the energy search is exhausted
             a = jnp.where(switch, a0, a)
             k = jnp.where(switch, zero, k)
@@ -271,11 +271,14 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
                 ok_energy = ok_energy | ok_mixed
                 ok_resid = ok_resid | ok_mixed
             okt = jnp.where(rmode, ok_resid, ok_energy)
+            # (the stopping rule's scale at the trial, next to its gradient: the same
+            # forces, which the compiler evaluates once)
+            st = scale_at(xt)
             return (jnp.where(okt, a, 0.5 * a), k + 1, okt, rmode, jnp.where(okt, xt, xn), jnp.where(okt, gt, gnew),
-                    jnp.where(okt, gtn, gnn), jnp.where(okt, et, en))
+                    jnp.where(okt, gtn, gnn), jnp.where(okt, et, en), jnp.where(okt, st, sn))
 
-        init = (a0, zero, jnp.asarray(False), jnp.asarray(False), x, g, gn, e)
-        a, _, ok, used, xn, gnew, gnn, en = lax.while_loop(ls_cond, ls_body, init)
+        init = (a0, zero, jnp.asarray(False), jnp.asarray(False), x, g, gn, e, sc)
+        a, _, ok, used, xn, gnew, gnn, en, sn = lax.while_loop(ls_cond, ls_body, init)
         nfb = nfb + used.astype(jnp.int32)
         if has_dual:
             lam = lam_at(jnp.where(ok, a, 0.0))
@@ -284,7 +287,7 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
         # exact filter off, and a rejected one is retried clamped from the same x)
         lost = exact & ~ok
         no_exact = no_exact | (exact & (cginfo.negative | ~ok))
-        return (xn, gnew, gnn, en, scale_at(xn), floored & ~lost, it + 1, ncg + cginfo.iterations, nfb,
+        return (xn, gnew, gnn, en, sn, floored & ~lost, it + 1, ncg + cginfo.iterations, nfb,
                 ~ok & ~floored & ~lost, lam, no_exact)
 
     carry = (x0, g0, n0, e0, scale_at(x0), jnp.asarray(False), zero, zero, zero, jnp.asarray(False),

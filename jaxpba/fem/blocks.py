@@ -31,6 +31,10 @@ from . import eigensystem as _eig
 __all__ = ["element_blocks", "filtered_blocks", "blocks_from_hessians", "svd3", "FILTER_ABS", "FILTER_CLAMP", "FILTER_NONE"]
 
 _R2 = 0.7071067811865476
+#: cyclic Jacobi sweeps of the 3x3 eigensolves (F^T F, the singular-value Hessian): the
+#: rotations of a fifth sweep were all below 1e-30 (no change at all) on 120k random
+#: F = I + a N(0, 1) (a from 0.01 to 2), with repeated, nearly repeated, inverted and flat cases
+SWEEPS = 4
 
 
 def _jacobi3(a, sweeps=5):
@@ -108,7 +112,7 @@ def svd3(f):
     arrays: (U, s, V) as lists (``U[r][m]``: component r of u_m), the algorithm of
     :func:`jaxpba.fem.eigensystem.fast_svd_rv` written elementwise."""
     a = {(i, j): f[0][i] * f[0][j] + f[1][i] * f[1][j] + f[2][i] * f[2][j] for i in range(3) for j in range(i, 3)}
-    w, V = _jacobi3(a, 5)
+    w, V = _jacobi3(a, SWEEPS)
     for i, j in ((0, 1), (1, 2), (0, 1)):
         w, V = _swap(w, V, i, j)
     detV = _dot([V[r][0] for r in range(3)], _cross([V[r][1] for r in range(3)], [V[r][2] for r in range(3)]))
@@ -149,7 +153,7 @@ def _modes(psi, F, mu, lam, project, mode=None):
     f = [[F[:, i, j] for j in range(3)] for i in range(3)]
     U, s, V = svd3(f)
     gs, A = _eig.sigma_derivatives(psi, jnp.stack(s, -1), mu, lam)     # (E, 3), (E, 3, 3)
-    wA, QA = _jacobi3({(i, j): A[:, i, j] for i in range(3) for j in range(i, 3)}, 5)
+    wA, QA = _jacobi3({(i, j): A[:, i, j] for i in range(3) for j in range(i, 3)}, SWEEPS)
     vals = list(wA)
     tol = 1e3 * jnp.finfo(F.dtype).eps
     pairs = []

@@ -437,7 +437,10 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         # that (an inverted mesh's predictor forces are ~1e11 N: 1e-6 of them accepted steps
         # whose residual was the whole elastic force, and the mesh gained momentum)
         inertia = jnp.sqrt(jnp.sum((free * Mh * (x - x_pred)) ** 2))
-        here = jnp.maximum(_force_scale(system, x, (x - x0) / dt, t1, ctx, free), inertia)
+        # (the forces at the same arguments as gradient's: the pinned particles of Newton's
+        # iterates are at the predictor anyway, and the compiler shares the evaluation)
+        xe = jnp.where(free > 0, x, x_pred)
+        here = jnp.maximum(_force_scale(system, xe, (xe - x0) / dt, t1, ctx, free), inertia)
         return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
     x_start = _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy if use_energy else None, gradient)
     x1, info = _newton.root(gradient, linearize, x_start, adjoint_precond=lambda w: w / Mh,
