@@ -295,3 +295,80 @@ def test_failed_adjoint_solve_gives_nan_not_a_wrong_gradient():
     exact = float(jnp.sum(jnp.linalg.solve(A, b)))
     np.testing.assert_allclose(float(jax.grad(solve)(2.0, 100)), exact, rtol=1e-8)
     assert np.isnan(float(jax.grad(solve)(2.0, 1)))
+
+
+@jax.jit
+def _box_step(scene, x, v):
+    """One implicit step (default eigenvalue filter schedule) and its backward Euler
+    residual ``M (x1 - x0 - dt v0) / dt^2 - f(x1, v1)`` [N] recomputed from the result."""
+    dt = 1.0 / 60.0
+    x1, v1, info = fem.implicit_euler_step(scene, x, v, 0.0, dt, rtol=1e-8)
+    r = scene.mass[:, None] * (x1 - x - dt * v) / dt ** 2 - scene.force(x1, v1, dt)
+    return x1, info, r, scene.force(x1, v1, dt) - scene.effects[0].force(x1, v1, dt, scene.context())
+
+
+def _soft_box():
+    mesh = fem.box(2, 2, 2, size=(0.5, 0.5, 0.5), dtype=F64)
+    el = fem.Elastic.create(mesh, model="stable_neo_hookean", youngs=1e5, poisson=0.4, density=1000.0)
+    m = fem.lumped_mass(mesh, 1000.0)
+    return mesh, jp.Scene.create(np.asarray(mesh.rest), mass=np.asarray(m), dtype=np.float64,
+                                 effects=[jp.Gravity.create(dtype=np.float64), el])
+
+
+def test_free_fall_starts_at_the_solution_and_filtered_newton_solves_backward_euler():
+    """From rest, the predictor moved by gravity's free acceleration is the backward Euler
+    solution (0 Newton iterations); a squashed, twisted, shaken box (absolute, clamped and
+    exact eigenvalue filters as the residual falls) converges to a solution of backward
+    Euler: its residual, recomputed, is below 1e-7 of the elastic forces."""
+    mesh, scene = _soft_box()
+    x0 = scene.initial_state().x
+    x1, info, _, _ = _box_step(scene, x0, jnp.zeros_like(x0))
+    assert int(info.iterations) == 0 and bool(info.converged)
+    np.testing.assert_allclose(np.asarray(x1), np.asarray(x0) + np.array([0.0, -9.8, 0.0]) / 3600.0, atol=1e-12)
+    X = np.asarray(x0)
+    squash = X * np.array([1.0, 0.55, 1.0])
+    ang = 0.6 * X[:, 1:2]
+    twist = np.concatenate([squash[:, :1] * np.cos(ang) - squash[:, 2:] * np.sin(ang), squash[:, 1:2],
+                            squash[:, :1] * np.sin(ang) + squash[:, 2:] * np.cos(ang)], 1)
+    v = jnp.asarray(np.random.default_rng(0).normal(size=X.shape))
+    x1, info, r, fel = _box_step(scene, jnp.asarray(twist), v)
+    assert bool(info.converged) and int(info.iterations) >= 3, info
+    assert np.linalg.norm(np.asarray(r)) < 1e-7 * np.linalg.norm(np.asarray(fel))
+    assert np.abs(np.asarray(x1) - twist).max() > 1e-2                      # it moved
+
+
+def test_exact_filter_falls_back_on_negative_curvature():
+    """minimize with the exact Hessian scheduled everywhere, started where it is negative
+    (E = x^4/4 - x^2/2 - 0.1 x per coordinate, x = 0.3): CG meets the negative curvature,
+    that iteration is lost, the rest run clamped/absolute and converge to the minimum
+    (before the fallback, the failed line search stopped the solve unconverged)."""
+    from jaxpba.newton import minimize
+    grad = lambda x: x ** 3 - x - 0.1                                          # noqa: E731
+    energy = lambda x: jnp.sum(x ** 4 / 4 - x ** 2 / 2 - 0.1 * x)               # noqa: E731
+    seen = []
+
+    def linearize(x, filter=None):
+        h = 3 * x ** 2 - 1
+        seen.append(filter)
+        h = jnp.where(filter == 2, h, jnp.maximum(jnp.abs(h), 1e-3))
+        return (lambda w: h * w), None
+
+    x, info = jax.jit(lambda x0: minimize(grad, linearize, x0, energy=energy, scale=1.0, rtol=1e-10,
+                                          filter_schedule=(1e9, 1e9)))(jnp.full((4,), 0.3))
+    assert seen and bool(info.converged), info
+    assert int(info.iterations) >= 2
+    root = max(r.real for r in np.roots([1.0, 0.0, -1.0, -0.1]))                # the minimum above x = 1
+    np.testing.assert_allclose(np.asarray(x), root, rtol=1e-9)
+
+
+def test_pcg_stops_on_negative_curvature():
+    from jaxpba.linalg import pcg
+    A = jnp.diag(jnp.asarray([2.0, 1.0, -1.0]))
+    b = jnp.asarray([1.0, 1.0, 1.0])
+    x, info = pcg(lambda w: A @ w, b, tol=1e-12, stop_negative=True)
+    assert bool(info.negative) and not bool(info.converged)
+    assert np.isfinite(np.asarray(x)).all()
+    S = jnp.diag(jnp.asarray([2.0, 1.0, 3.0]))
+    x, info = pcg(lambda w: S @ w, b, tol=1e-12, stop_negative=True)
+    assert not bool(info.negative) and bool(info.converged)
+    np.testing.assert_allclose(np.asarray(x), [0.5, 1.0, 1.0 / 3.0], rtol=1e-10)
