@@ -335,3 +335,40 @@ def test_two_level_preconditioner_galerkin_and_fewer_cg_iterations():
     assert bool(i1.converged) and bool(i2.converged)
     np.testing.assert_allclose(x2, x1, atol=1e-8 * float(jnp.abs(x1).max()))
     assert int(i2.iterations) < 0.8 * int(i1.iterations), (int(i1.iterations), int(i2.iterations))
+
+
+@jit
+def _filtered_assemblies(mesh, mat, x):
+    """The assembled stiffness of each eigenvalue filter through the symmetric (upper
+    blocks + mirrored transposes) assembly, and the full 16-block assembly of the same
+    filtered element blocks."""
+    from jaxpba.fem import blocks, stiffness
+    el = fem.Elastic.create(mesh, mat)
+    K0 = el.assembled_stiffness(x)
+    F = fem.deformation_gradient(x, mesh.elements, mesh.Dm_inv)
+    mu, lam = (jnp.broadcast_to(a, (mesh.num_elements,)) for a in mat.lame())
+
+    def one(mode):
+        Ke = blocks.filtered_blocks(materials.stable_neo_hookean, F, mu, lam, K0.g, mesh.volume, mode)
+        full = K0.with_blocks(Ke, mesh.pattern).B
+        return stiffness.assembled_stiffness(mesh, mat, x, project=True, filter=mode).B, full, Ke
+    modes = jnp.asarray([blocks.FILTER_ABS, blocks.FILTER_CLAMP, blocks.FILTER_NONE], jnp.int32)
+    sym, full, Ke = jax.vmap(one)(modes)                 # (one traced body for the three filters)
+    return K0.B, [(sym[i], full[i], Ke[i]) for i in range(3)]
+
+
+def test_symmetric_assembly_of_filtered_blocks():
+    """The upper-block assembly equals the 16-block one for every filter; clamped equals
+    the default projected stiffness; the absolute and clamped element matrices are PSD."""
+    mesh = fem.box(2, 2, 2, dtype=F64)
+    mat = _mat("stable_neo_hookean")
+    x = _perturbed(mesh, 0.12)
+    B0, out = _filtered_assemblies(mesh, mat, x)
+    scale = float(jnp.abs(B0).max())
+    for sym, full, _ in out:
+        np.testing.assert_allclose(sym, full, atol=1e-12 * scale)
+    np.testing.assert_allclose(out[1][0], B0, atol=1e-12 * scale)
+    assert float(jnp.abs(out[0][0] - out[1][0]).max()) > 1e-6 * scale        # the filters differ here
+    for Ke in (out[0][2], out[1][2]):
+        M = np.transpose(np.asarray(Ke), (0, 1, 3, 2, 4)).reshape(-1, 12, 12)
+        assert np.linalg.eigvalsh(M).min() > -1e-9 * scale

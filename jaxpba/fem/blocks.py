@@ -177,7 +177,7 @@ def _modes(psi, F, mu, lam, project, mode=None):
     return vals, U, V, QA, pairs
 
 
-def _blocks(psi, F, mu, lam, g, vol, project, mode=None):
+def _blocks(psi, F, mu, lam, g, vol, project, mode=None, upper=False):
     """(E, 4, 4, 3, 3) element blocks ``K_e[a, b]`` (see the module docstring). Arrays
     carry the element index last and small leading axes, combined by broadcasting
     products and explicit sums (no reductions, few operations: XLA CPU compiles and runs
@@ -199,21 +199,25 @@ def _blocks(psi, F, mu, lam, g, vol, project, mode=None):
     col0 = -(R[:, :, 0] + R[:, :, 1] + R[:, :, 2])                        # (a, i, k, E): blocks (a, 0)
     row0 = jnp.swapaxes(col0, 1, 2)                                       # (a = b, k, i): blocks (0, b) = (b, 0)^T
     b00 = -(col0[0] + col0[1] + col0[2])                                  # (i, k, E)
+    if upper:                  # the 10 blocks (a, b), a <= b (jaxpba.fem.mesh.UPPER_PAIRS)
+        up = [b00] + [row0[b] for b in range(3)] + [R[a, :, b] for a in range(3) for b in range(a, 3)]
+        return jnp.moveaxis(jnp.stack(up), -1, 0)                        # (E, 10, 3, 3)
     top = jnp.concatenate([b00[None], row0], 0)                           # (b, i, k, E), a = 0
     rest = jnp.concatenate([col0[:, None], jnp.swapaxes(R, 1, 2)], 1)     # (a, b, i, k, E), a >= 1
     out = jnp.concatenate([top[None], rest], 0)                           # (4, 4, 3, 3, E)
     return jnp.moveaxis(out, -1, 0)
 
 
-def filtered_blocks(psi, F, mu, lam, g, vol, mode):
+def filtered_blocks(psi, F, mu, lam, g, vol, mode, upper=False):
     """:func:`element_blocks` with the eigenvalue filter chosen at run time: ``mode`` (a
     traced int32 ()) ``FILTER_ABS`` (|lam_k|: SPD, the better model far from equilibrium,
     where clamping flattens the compressed elements' modes; Chen et al. 2024),
     ``FILTER_CLAMP`` (max(lam_k, 0), as ``project=True``) or ``FILTER_NONE`` (the exact
     Hessian; may be indefinite). For Newton matrices only: not differentiable (its inputs
-    are cut from the graph)."""
+    are cut from the graph). ``upper``: only the blocks (a, b) with a <= b, (E, 10, 3, 3)
+    in :data:`jaxpba.fem.mesh.UPPER_PAIRS` order (the others are their transposes)."""
     sg = jax.lax.stop_gradient
-    return _blocks(psi, sg(F), sg(mu), sg(lam), sg(g), sg(vol), True, jnp.asarray(mode, jnp.int32))
+    return _blocks(psi, sg(F), sg(mu), sg(lam), sg(g), sg(vol), True, jnp.asarray(mode, jnp.int32), upper)
 
 
 def blocks_from_hessians(H, g, vol):

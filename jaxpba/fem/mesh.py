@@ -48,6 +48,16 @@ class Pattern:
     agg: Optional[jnp.ndarray] = None
     pair: Optional[jnp.ndarray] = None
     num_agg: int = struct.static_field(default=0)
+    #: optional symmetric assembly (tetrahedra): (E 10,) slots of the blocks (a, b), a <= b
+    #: (:data:`UPPER_PAIRS` order), and (N k,) the slot of each block's transpose
+    #: (``nbr[i, p] = j`` -> the slot of (j, i); padding and diagonal slots map to themselves)
+    slot_upper: Optional[jnp.ndarray] = None
+    mirror: Optional[jnp.ndarray] = None
+
+
+#: the (a, b), a <= b, vertex pairs of a tetrahedron's element matrix, in the order of
+#: ``Pattern.slot_upper`` and :func:`jaxpba.fem.blocks.filtered_blocks` (upper=True)
+UPPER_PAIRS = tuple((a, b) for a in range(4) for b in range(a, 4))
 
 
 #: meshes with at least this many vertices get a coarse space (two-level CG preconditioner)
@@ -96,6 +106,15 @@ def stiffness_pattern(elements, num_vertices: int, rest=None) -> Pattern:
     nbr[ur, pos] = ucol
     slot = (ur * k + pos)[inv.ravel()]
     out = Pattern(nbr=jnp.asarray(nbr, jnp.int32), slot=jnp.asarray(slot, jnp.int32))
+    if m == 4:
+        # block (i, p) couples i to j = nbr[i, p]; its transpose sits at (j, q), nbr[j, q] = i
+        tk = ucol * (N + 1) + np.where(ucol == ur, 0, ur + 1)          # the transpose's key
+        t = np.searchsorted(uk, tk)
+        mirror = np.arange(N * k)
+        mirror[ur * k + pos] = ur[t] * k + pos[t]
+        ia, ib = np.asarray(UPPER_PAIRS).T
+        s_up = slot.reshape(E, m, m)[:, ia, ib].ravel()
+        out = out.replace(slot_upper=jnp.asarray(s_up, jnp.int32), mirror=jnp.asarray(mirror, jnp.int32))
     if rest is not None and N >= COARSE_MIN_VERTICES:
         agg, pair, A = coarse_aggregates(rest, nbr)
         out = out.replace(agg=jnp.asarray(agg), pair=jnp.asarray(pair), num_agg=A)

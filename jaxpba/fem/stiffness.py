@@ -82,6 +82,18 @@ class Stiffness:
         B = jnp.transpose(B.reshape(N, k, d, d), (0, 2, 1, 3)).reshape(N, d, k * d)
         return self.replace(nbr=pattern.nbr, B=B)
 
+    def with_upper_blocks(self, Ku, pattern) -> "Stiffness":
+        """:meth:`with_blocks` from the (E, 10, 3, 3) blocks (a, b), a <= b, of tetrahedra
+        (``pattern.slot_upper``; 10 of the 16 blocks scattered): the lower blocks are the
+        transposes of the assembled upper ones at the mirrored slots (one gather)."""
+        N, k = pattern.nbr.shape
+        Bu = jnp.zeros((N * k, 9), Ku.dtype).at[pattern.slot_upper].add(Ku.reshape(-1, 9))
+        Bt = jnp.swapaxes(Bu[pattern.mirror].reshape(-1, 3, 3), 1, 2).reshape(-1, 9)
+        own = (pattern.mirror == jnp.arange(N * k, dtype=pattern.mirror.dtype))[:, None]
+        B = Bu + jnp.where(own, 0.0, Bt)
+        B = jnp.transpose(B.reshape(N, k, 3, 3), (0, 2, 1, 3)).reshape(N, 3, k * 3)
+        return self.replace(nbr=pattern.nbr, B=B)
+
     def matvec(self, dx):
         """``K dx`` for (N, d) dx -> (N, d) [N]."""
         d = self.dim
@@ -213,6 +225,8 @@ def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False
     mu, lam = element_params(material, mesh.num_elements)
     args = (MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g, mesh.volume.astype(F.dtype))
     if project and filter is not None:
+        if mesh.pattern.slot_upper is not None:
+            return K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
         Ke = filtered_blocks(*args, filter)
     else:
         Ke = element_blocks(*args, bool(project))
