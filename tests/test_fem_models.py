@@ -358,16 +358,18 @@ def _filtered_assemblies(mesh, mat, x):
 
 
 def test_symmetric_assembly_of_filtered_blocks():
-    """The upper-block assembly equals the 16-block one for every filter; clamped equals
-    the default projected stiffness; the absolute and clamped element matrices are PSD."""
+    """The upper-block assembly (float32 blocks) equals the float64 16-block one to float32
+    rounding for every filter; clamped equals the default projected stiffness; the
+    absolute and clamped element matrices are PSD."""
     mesh = fem.box(2, 2, 2, dtype=F64)
     mat = _mat("stable_neo_hookean")
     x = _perturbed(mesh, 0.12)
     B0, out = _filtered_assemblies(mesh, mat, x)
     scale = float(jnp.abs(B0).max())
-    for sym, full, _ in out:
-        np.testing.assert_allclose(sym, full, atol=1e-12 * scale)
-    np.testing.assert_allclose(out[1][0], B0, atol=1e-12 * scale)
+    for sym, full, _ in out:          # (the filtered blocks of a float64 state: float32)
+        assert sym.dtype == full.dtype == jnp.float64
+        np.testing.assert_allclose(sym, full, atol=1e-6 * scale)
+    np.testing.assert_allclose(out[1][0], B0, atol=1e-6 * scale)
     assert float(jnp.abs(out[0][0] - out[1][0]).max()) > 1e-6 * scale        # the filters differ here
     for Ke in (out[0][2], out[1][2]):
         M = np.transpose(np.asarray(Ke), (0, 1, 3, 2, 4)).reshape(-1, 12, 12)

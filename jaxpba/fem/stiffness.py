@@ -202,6 +202,10 @@ def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiff
                      elements=mesh.elements, num_vertices=mesh.num_vertices)
 
 
+#: the filtered (Newton-matrix) element blocks of a float64 state are computed in float32
+NEWTON_BLOCKS_FLOAT32 = True
+
+
 def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False, filter=None) -> Stiffness:
     """:func:`stiffness` in its assembled form (``Stiffness.assembled(mesh.pattern)``;
     unassembled where the mesh has no pattern). For tetrahedra of the isotropic models
@@ -210,7 +214,8 @@ def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False
     the per-element ``H`` stays available (computed only where used). ``filter`` (a traced
     int32 (), with ``project``): the eigenvalue filter of those blocks
     (:func:`jaxpba.fem.blocks.filtered_blocks`: absolute, clamped or none; not
-    differentiable), ignored on the other paths (clamped there)."""
+    differentiable; computed in float32 for a float64 state, ``NEWTON_BLOCKS_FLOAT32``),
+    ignored on the other paths (clamped there)."""
     K = stiffness(mesh, material, x, Fp_inv, project=project)
     if mesh.pattern is None:
         return K
@@ -225,9 +230,15 @@ def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False
     mu, lam = element_params(material, mesh.num_elements)
     args = (MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g, mesh.volume.astype(F.dtype))
     if project and filter is not None:
+        # the Newton matrix only: its element blocks in float32 (twice as fast on XLA CPU;
+        # a 1e-7 relative change of an approximate matrix, while the residual, the merit and
+        # the stopping rule stay in the state's dtype: the same Newton iterations)
+        lo = jnp.float32 if F.dtype == jnp.float64 and NEWTON_BLOCKS_FLOAT32 else F.dtype
+        args = (args[0],) + tuple(a.astype(lo) for a in args[1:])
         if mesh.pattern.slot_upper is not None:
-            return K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
-        Ke = filtered_blocks(*args, filter)
+            K = K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
+            return K.replace(B=K.B.astype(F.dtype))
+        Ke = filtered_blocks(*args, filter).astype(F.dtype)
     else:
         Ke = element_blocks(*args, bool(project))
     return K.with_blocks(Ke, mesh.pattern)
