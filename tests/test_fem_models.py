@@ -367,7 +367,7 @@ def test_symmetric_assembly_of_filtered_blocks():
     B0, out = _filtered_assemblies(mesh, mat, x)
     scale = float(jnp.abs(B0).max())
     for sym, full, _ in out:          # (the filtered blocks of a float64 state: float32)
-        assert sym.dtype == full.dtype == jnp.float64
+        assert sym.dtype == jnp.float32 and full.dtype == jnp.float64
         np.testing.assert_allclose(sym, full, atol=1e-6 * scale)
     np.testing.assert_allclose(out[1][0], B0, atol=1e-6 * scale)
     assert float(jnp.abs(out[0][0] - out[1][0]).max()) > 1e-6 * scale        # the filters differ here

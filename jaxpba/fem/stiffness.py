@@ -236,8 +236,9 @@ def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False
         lo = jnp.float32 if F.dtype == jnp.float64 and NEWTON_BLOCKS_FLOAT32 else F.dtype
         args = (args[0],) + tuple(a.astype(lo) for a in args[1:])
         if mesh.pattern.slot_upper is not None:
-            K = K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
-            return K.replace(B=K.B.astype(F.dtype))
+            # (B stays float32: exact, the products upcast it; half the memory traffic of
+            # every CG matvec)
+            return K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
         Ke = filtered_blocks(*args, filter).astype(F.dtype)
     else:
         Ke = element_blocks(*args, bool(project))
