@@ -21,7 +21,13 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
   (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
 * primal-dual Newton for springs that carry their tensions (``primal_dual``, see
   :func:`implicit_euler_step`);
-* warm start from the predictor, inexact Newton (forcing term), bounded step
+* FEM tetrahedra's element Hessians filtered by the residual (``eigen_filter``): absolute
+  eigenvalues far from the solution, clamped at 0 in between, exact near it (falling
+  back to clamped on negative curvature), assembled in float32 (the residual and the
+  stopping rule stay in the state's dtype);
+* warm start from the predictor, or the predictor moved by the constant forces' free
+  acceleration where that lowers the merit (:func:`_warm_start`: a free fall starts at
+  its solution), inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
   never raises the merit;
