@@ -28,9 +28,13 @@ import jax.numpy as jnp
 
 from . import eigensystem as _eig
 
-__all__ = ["element_blocks", "blocks_from_hessians", "svd3"]
+__all__ = ["element_blocks", "filtered_blocks", "blocks_from_hessians", "svd3", "FILTER_ABS", "FILTER_CLAMP", "FILTER_NONE"]
 
 _R2 = 0.7071067811865476
+#: cyclic Jacobi sweeps of the 3x3 eigensolves (F^T F, the singular-value Hessian): the
+#: rotations of a fifth sweep were all below 1e-30 (no change at all) on 120k random
+#: F = I + a N(0, 1) (a from 0.01 to 2), with repeated, nearly repeated, inverted and flat cases
+SWEEPS = 4
 
 
 def _jacobi3(a, sweeps=5):
@@ -108,7 +112,7 @@ def svd3(f):
     arrays: (U, s, V) as lists (``U[r][m]``: component r of u_m), the algorithm of
     :func:`jaxpba.fem.eigensystem.fast_svd_rv` written elementwise."""
     a = {(i, j): f[0][i] * f[0][j] + f[1][i] * f[1][j] + f[2][i] * f[2][j] for i in range(3) for j in range(i, 3)}
-    w, V = _jacobi3(a, 5)
+    w, V = _jacobi3(a, SWEEPS)
     for i, j in ((0, 1), (1, 2), (0, 1)):
         w, V = _swap(w, V, i, j)
     detV = _dot([V[r][0] for r in range(3)], _cross([V[r][1] for r in range(3)], [V[r][2] for r in range(3)]))
@@ -139,12 +143,17 @@ def svd3(f):
     return U, s, V
 
 
-def _modes(psi, F, mu, lam, project):
-    """Eigenvalues (9 (E,)) and F-space modes: (U, V, QA) for the vertex maps."""
+#: eigenvalue filters of :func:`filtered_blocks` (a traced int32 picks one per call)
+FILTER_ABS, FILTER_CLAMP, FILTER_NONE = 0, 1, 2
+
+
+def _modes(psi, F, mu, lam, project, mode=None):
+    """Eigenvalues (9 (E,)) and F-space modes: (U, V, QA) for the vertex maps. ``mode``
+    (traced int32, overrides ``project``): the eigenvalue filter (``FILTER_*``)."""
     f = [[F[:, i, j] for j in range(3)] for i in range(3)]
     U, s, V = svd3(f)
     gs, A = _eig.sigma_derivatives(psi, jnp.stack(s, -1), mu, lam)     # (E, 3), (E, 3, 3)
-    wA, QA = _jacobi3({(i, j): A[:, i, j] for i in range(3) for j in range(i, 3)}, 5)
+    wA, QA = _jacobi3({(i, j): A[:, i, j] for i in range(3) for j in range(i, 3)}, SWEEPS)
     vals = list(wA)
     tol = 1e3 * jnp.finfo(F.dtype).eps
     pairs = []
@@ -160,17 +169,20 @@ def _modes(psi, F, mu, lam, project):
         twist = jnp.where(near_p, avg + A[:, i, j], (gs[:, i] + gs[:, j]) / jnp.where(near_p, 1.0, sp))
         vals += [flip, twist]
         pairs.append((i, j))
-    if project:
+    if mode is not None:
+        vals = [jnp.where(mode == FILTER_ABS, jnp.abs(v), jnp.where(mode == FILTER_CLAMP, jnp.maximum(v, 0.0), v))
+                for v in vals]
+    elif project:
         vals = [jnp.maximum(v, 0.0) for v in vals]
     return vals, U, V, QA, pairs
 
 
-def _blocks(psi, F, mu, lam, g, vol, project):
+def _blocks(psi, F, mu, lam, g, vol, project, mode=None, upper=False):
     """(E, 4, 4, 3, 3) element blocks ``K_e[a, b]`` (see the module docstring). Arrays
     carry the element index last and small leading axes, combined by broadcasting
     products and explicit sums (no reductions, few operations: XLA CPU compiles and runs
     that well)."""
-    vals, U, V, QA, pairs = _modes(psi, F, mu, lam, project)
+    vals, U, V, QA, pairs = _modes(psi, F, mu, lam, project, mode)
     Um = [jnp.stack([U[r][m] for r in range(3)]) for m in range(3)]       # u_m: (3, E)
     Vr = [jnp.stack(V[j]) for j in range(3)]                              # row j of V: (3 m, E)
     G = jnp.moveaxis(g[:, 1:, :], 0, -1)                                  # (3 a, 3 j, E), a = 1..3
@@ -187,10 +199,25 @@ def _blocks(psi, F, mu, lam, g, vol, project):
     col0 = -(R[:, :, 0] + R[:, :, 1] + R[:, :, 2])                        # (a, i, k, E): blocks (a, 0)
     row0 = jnp.swapaxes(col0, 1, 2)                                       # (a = b, k, i): blocks (0, b) = (b, 0)^T
     b00 = -(col0[0] + col0[1] + col0[2])                                  # (i, k, E)
+    if upper:                  # the 10 blocks (a, b), a <= b (jaxpba.fem.mesh.UPPER_PAIRS)
+        up = [b00] + [row0[b] for b in range(3)] + [R[a, :, b] for a in range(3) for b in range(a, 3)]
+        return jnp.moveaxis(jnp.stack(up), -1, 0)                        # (E, 10, 3, 3)
     top = jnp.concatenate([b00[None], row0], 0)                           # (b, i, k, E), a = 0
     rest = jnp.concatenate([col0[:, None], jnp.swapaxes(R, 1, 2)], 1)     # (a, b, i, k, E), a >= 1
     out = jnp.concatenate([top[None], rest], 0)                           # (4, 4, 3, 3, E)
     return jnp.moveaxis(out, -1, 0)
+
+
+def filtered_blocks(psi, F, mu, lam, g, vol, mode, upper=False):
+    """:func:`element_blocks` with the eigenvalue filter chosen at run time: ``mode`` (a
+    traced int32 ()) ``FILTER_ABS`` (|lam_k|: SPD, the better model far from equilibrium,
+    where clamping flattens the compressed elements' modes; Chen et al. 2024),
+    ``FILTER_CLAMP`` (max(lam_k, 0), as ``project=True``) or ``FILTER_NONE`` (the exact
+    Hessian; may be indefinite). For Newton matrices only: not differentiable (its inputs
+    are cut from the graph). ``upper``: only the blocks (a, b) with a <= b, (E, 10, 3, 3)
+    in :data:`jaxpba.fem.mesh.UPPER_PAIRS` order (the others are their transposes)."""
+    sg = jax.lax.stop_gradient
+    return _blocks(psi, sg(F), sg(mu), sg(lam), sg(g), sg(vol), True, jnp.asarray(mode, jnp.int32), upper)
 
 
 def blocks_from_hessians(H, g, vol):

@@ -82,6 +82,18 @@ class Stiffness:
         B = jnp.transpose(B.reshape(N, k, d, d), (0, 2, 1, 3)).reshape(N, d, k * d)
         return self.replace(nbr=pattern.nbr, B=B)
 
+    def with_upper_blocks(self, Ku, pattern) -> "Stiffness":
+        """:meth:`with_blocks` from the (E, 10, 3, 3) blocks (a, b), a <= b, of tetrahedra
+        (``pattern.slot_upper``; 10 of the 16 blocks scattered): the lower blocks are the
+        transposes of the assembled upper ones at the mirrored slots (one gather)."""
+        N, k = pattern.nbr.shape
+        Bu = jnp.zeros((N * k, 9), Ku.dtype).at[pattern.slot_upper].add(Ku.reshape(-1, 9))
+        Bt = jnp.swapaxes(Bu[pattern.mirror].reshape(-1, 3, 3), 1, 2).reshape(-1, 9)
+        own = (pattern.mirror == jnp.arange(N * k, dtype=pattern.mirror.dtype))[:, None]
+        B = Bu + jnp.where(own, 0.0, Bt)
+        B = jnp.transpose(B.reshape(N, k, 3, 3), (0, 2, 1, 3)).reshape(N, 3, k * 3)
+        return self.replace(nbr=pattern.nbr, B=B)
+
     def matvec(self, dx):
         """``K dx`` for (N, d) dx -> (N, d) [N]."""
         d = self.dim
@@ -190,26 +202,46 @@ def stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiff
                      elements=mesh.elements, num_vertices=mesh.num_vertices)
 
 
-def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False) -> Stiffness:
+#: the filtered (Newton-matrix) element blocks of a float64 state are computed in float32
+NEWTON_BLOCKS_FLOAT32 = True
+
+
+def assembled_stiffness(mesh, material, x, Fp_inv=None, *, project: bool = False, filter=None) -> Stiffness:
     """:func:`stiffness` in its assembled form (``Stiffness.assembled(mesh.pattern)``;
     unassembled where the mesh has no pattern). For tetrahedra of the isotropic models
     the element blocks come in closed form from the analytic eigensystem
     (:func:`jaxpba.fem.blocks.element_blocks`, equal to rounding, ~4x cheaper on XLA CPU);
-    the per-element ``H`` stays available (computed only where used)."""
+    the per-element ``H`` stays available (computed only where used). ``filter`` (a traced
+    int32 (), with ``project``): the eigenvalue filter of those blocks
+    (:func:`jaxpba.fem.blocks.filtered_blocks`: absolute, clamped or none; not
+    differentiable; computed in float32 for a float64 state, ``NEWTON_BLOCKS_FLOAT32``),
+    ignored on the other paths (clamped there)."""
     K = stiffness(mesh, material, x, Fp_inv, project=project)
     if mesh.pattern is None:
         return K
     if mesh.dim != 3 or material.model == "linear":
         return K.assembled(mesh.pattern)
-    from .blocks import element_blocks
+    from .blocks import element_blocks, filtered_blocks
     F = kinematics.deformation_gradient(x, mesh.elements, mesh.Dm_inv)
     g = K.g
     if Fp_inv is not None:          # Fe = F Fp^-1 = sum_a x_a (Fp^-T g_a)^T
         F = F @ Fp_inv
         g = g @ Fp_inv.astype(g.dtype)
     mu, lam = element_params(material, mesh.num_elements)
-    Ke = element_blocks(MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g,
-                        mesh.volume.astype(F.dtype), bool(project))
+    args = (MODELS[material.model], F, mu.astype(F.dtype), lam.astype(F.dtype), g, mesh.volume.astype(F.dtype))
+    if project and filter is not None:
+        # the Newton matrix only: its element blocks in float32 (twice as fast on XLA CPU;
+        # a 1e-7 relative change of an approximate matrix, while the residual, the merit and
+        # the stopping rule stay in the state's dtype: the same Newton iterations)
+        lo = jnp.float32 if F.dtype == jnp.float64 and NEWTON_BLOCKS_FLOAT32 else F.dtype
+        args = (args[0],) + tuple(a.astype(lo) for a in args[1:])
+        if mesh.pattern.slot_upper is not None:
+            # (B stays float32: exact, the products upcast it; half the memory traffic of
+            # every CG matvec)
+            return K.with_upper_blocks(filtered_blocks(*args, filter, upper=True), mesh.pattern)
+        Ke = filtered_blocks(*args, filter).astype(F.dtype)
+    else:
+        Ke = element_blocks(*args, bool(project))
     return K.with_blocks(Ke, mesh.pattern)
 
 

@@ -21,7 +21,13 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
   (``two_level``: FEM meshes of >= 1000 vertices, :mod:`jaxpba.fem.twolevel`);
 * primal-dual Newton for springs that carry their tensions (``primal_dual``, see
   :func:`implicit_euler_step`);
-* warm start from the predictor, inexact Newton (forcing term), bounded step
+* FEM tetrahedra's element Hessians filtered by the residual (``eigen_filter``): absolute
+  eigenvalues far from the solution, clamped at 0 in between, exact near it (falling
+  back to clamped on negative curvature), assembled in float32 (the residual and the
+  stopping rule stay in the state's dtype);
+* warm start from the predictor, or the predictor moved by the constant forces' free
+  acceleration where that lowers the merit (:func:`_warm_start`: a free fall starts at
+  its solution), inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
   never raises the merit;
@@ -47,6 +53,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -255,6 +262,30 @@ def _force_scale(system, x, v, t, ctx, free):
     return out
 
 
+def _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy, gradient):
+    """Newton's starting point: the predictor ``x_pred`` or the predictor moved by the
+    constant forces' free acceleration, ``x_pred + dt^2 M^-1 f_c`` on the free particles
+    (``f_c``: the forces of effects without a linearisation, gravity; the exact solution
+    of a free fall), whichever has the lower merit (energy, else residual norm). The
+    guess moves no particle that a stiffness couples (no stiff effect sees a different
+    configuration than a rigid shift would give), so it costs two merit evaluations and
+    saves the Newton iterations that rediscover the fall. x_pred where no effect applies
+    a constant force."""
+    const = []
+    for e in system.effects:
+        f = e.force(x_pred, v0, t1, ctx)
+        if f is not None and e.linearize(x_pred, v0, t1, ctx) is None and not _reads_velocity(e, x_pred, t1, ctx):
+            const.append(f.astype(x_pred.dtype))
+    if not const:
+        return x_pred
+    x_c = x_pred + free * sum(const) / Mh
+    if energy is not None:
+        better = energy(x_c)[0] < energy(x_pred)[0]
+    else:
+        better = jnp.sum(gradient(x_c) ** 2) < jnp.sum(gradient(x_pred) ** 2)
+    return jnp.where(better, x_c, x_pred)
+
+
 #: the relative tolerance never goes below this many machine epsilons of the state dtype
 RTOL_FLOOR_EPS = 500.0
 #: the residual's rounding floor in units of ``eps |A| |x|`` (see :func:`rounding_floor`)
@@ -284,7 +315,7 @@ PREDICTOR_SCALE_CAP = 100.0
 
 def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, atol=0.0, cg_tol=1e-10,
                         cg_maxiter=500, line_search=8, max_step=1.0, merit="auto", primal_dual=True,
-                        precond="lattice"):
+                        precond="lattice", eigen_filter=(0.1, 0.01)):
     """One backward Euler step of a particle system; returns ``(x1, v1, NewtonInfo)``.
 
     ``merit``: ``"auto"`` (the incremental potential plus a dissipation potential for the
@@ -302,6 +333,12 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
     the energy by far more than the step gains); the floor stop then also accepts a
     Newton step of at most ``rtol`` of the step's displacement. ``precond`` (static):
     ``"lattice"`` factors a lattice's springs exactly (:func:`lattice_precond`).
+    ``eigen_filter`` (static): None, or ``(abs_above, exact_below)``: the Newton matrix
+    of effects with an ``eigen_filter`` linearisation (FEM tetrahedra) filters their
+    element Hessians' eigenvalues by the relative residual, absolute values above
+    ``abs_above``, clamped at 0 in between, exact below ``exact_below``
+    (:func:`jaxpba.newton.minimize`'s ``filter_schedule``; falling soft box, 10k tets:
+    58 Newton iterations in 20 steps instead of 88 clamped).
     Other arguments as in :class:`ImplicitEuler`.
     """
     t1 = t + dt
@@ -358,12 +395,16 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         rcn = jnp.sqrt(sum(jnp.sum((r * jnp.ones_like(r)) ** 2) for r in rc))
         return jnp.sqrt(jnp.sum(g * g)), rcn
 
-    def linearize(x, lam=None):
+    filtered = [k for k, e in enumerate(system.effects) if getattr(e, "eigen_filter", False)] if eigen_filter else []
+
+    def linearize(x, lam=None, filter=None):
         v = (x - x0) / dt
         parts = []
         for k, e in enumerate(system.effects):
             if k in dual_ix:
                 parts.append(e.linearize(x, v, t1, ctx, tension=lam[dual_ix.index(k)]))
+            elif k in filtered and filter is not None:
+                parts.append(e.linearize(x, v, t1, ctx, filter=filter))
             else:
                 parts.append(e.linearize(x, v, t1, ctx))
         lin = SumLinearization(parts)
@@ -402,14 +443,19 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         # that (an inverted mesh's predictor forces are ~1e11 N: 1e-6 of them accepted steps
         # whose residual was the whole elastic force, and the mesh gained momentum)
         inertia = jnp.sqrt(jnp.sum((free * Mh * (x - x_pred)) ** 2))
-        here = jnp.maximum(_force_scale(system, x, (x - x0) / dt, t1, ctx, free), inertia)
+        # (the forces at the same arguments as gradient's: the pinned particles of Newton's
+        # iterates are at the predictor anyway, and the compiler shares the evaluation)
+        xe = jnp.where(free > 0, x, x_pred)
+        here = jnp.maximum(_force_scale(system, xe, (xe - x0) / dt, t1, ctx, free), inertia)
         return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
-    x1, info = _newton.root(gradient, linearize, x_pred, adjoint_precond=lambda w: w / Mh,
+    x_start = _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy if use_energy else None, gradient)
+    x1, info = _newton.root(gradient, linearize, x_start, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
                             dual0=lam0, dual_residual=mixed_residual if dual_ix else None,
-                            step_rtol=rtol if dual_ix else 0.0)
+                            step_rtol=rtol if dual_ix else 0.0,
+                            filter_schedule=tuple(float(a) for a in eigen_filter) if filtered else None)
     v1 = (x1 - x0) / dt
     return x1, v1, info
 
@@ -456,6 +502,9 @@ class ImplicitEuler(Integrator):
         primal-dual pair (see :func:`implicit_euler_step`); False: plain projected Newton.
       precond: ``"lattice"`` (an exact block-tridiagonal factor of a lattice's springs
         where the scene has one lattice, block Jacobi otherwise) or ``"block_jacobi"``.
+      eigen_filter: ``(abs_above, exact_below)`` relative residuals of the FEM element
+        Hessians' eigenvalue filter (absolute / clamped / exact, see
+        :func:`implicit_euler_step`), or None: clamped throughout (projected Newton).
     """
 
     newton_iters: int = 100
@@ -468,6 +517,7 @@ class ImplicitEuler(Integrator):
     merit: str = "auto"
     primal_dual: bool = True
     precond: str = "lattice"
+    eigen_filter: Optional[tuple] = (0.1, 0.01)
 
     name = "implicit_euler"
     order = 1
@@ -482,6 +532,9 @@ class ImplicitEuler(Integrator):
             raise ValueError(f"{owner}.max_step: must be > 0, got {self.max_step!r}")
         if self.precond not in ("lattice", "block_jacobi"):
             raise ValueError(f"{owner}.precond: expected 'lattice' or 'block_jacobi', got {self.precond!r}")
+        ef = self.eigen_filter
+        if ef is not None and not (len(ef) == 2 and all(float(a) >= 0 for a in ef)):
+            raise ValueError(f"{owner}.eigen_filter: expected None or (abs_above, exact_below) >= 0, got {ef!r}")
         if self.merit not in ("auto", "energy", "residual"):
             raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
 
@@ -489,7 +542,8 @@ class ImplicitEuler(Integrator):
         return implicit_euler_step(system, x0, v0, t, dt, newton_iters=self.newton_iters, rtol=self.rtol,
                                    atol=self.atol, cg_tol=self.cg_tol, cg_maxiter=self.cg_maxiter,
                                    line_search=self.line_search, max_step=self.max_step, merit=self.merit,
-                                   primal_dual=self.primal_dual, precond=self.precond)
+                                   primal_dual=self.primal_dual, precond=self.precond,
+                                   eigen_filter=self.eigen_filter)
 
     def advance(self, system, x0, v0, t, dt):
         x1, v1, _ = self.advance_with_info(system, x0, v0, t, dt)
