@@ -5,8 +5,8 @@
    ground; dt = 1/60 s; :class:`jaxpba.fem.FEMImplicitEuler`, Newton to a relative
    residual of 1e-6 (float64: float32 round-off stalls Newton near 1e-4). Reported per
    size: ms per step, ms per Newton iteration, Newton and CG iterations per step, peak
-   RSS, compile time; at the smallest size also the generic :class:`jaxpba.ImplicitEuler`
-   (which rebuilds the projected stiffness in every CG product) as the baseline ratio.
+   RSS, compile time; at the smallest size also the same drop through the public path
+   (``jaxpba.simulate`` with :class:`jaxpba.ImplicitEuler`, same steps).
 2. Work-precision. A cantilever beam (1 x 0.1 x 0.1 m, E = 1e5, nu = 0.3, rho = 100,
    released from rest with a bending velocity) simulated for 0.5 s. Time-step sweep at a
    fixed mesh (error: tip trajectory vs a dt = 1e-4 symplectic float64 reference on the
@@ -88,13 +88,13 @@ def bench_step(sizes, steps, baseline=True):
             f"{rec['ms_per_newton']:.1f} ms/Newton, {rec['newton_per_step']:.2f} Newton/step, "
             f"{rec['cg_per_newton']:.0f} CG/Newton, rss {rec['peak_rss_mb']:.0f} MB")
         out.append(rec)
-    # baseline: the core's generic ImplicitEuler (force_jvp rebuilds the projected stiffness in
-    # every CG product) against FEMImplicitEuler, same scene, through jaxpba.simulate
-    import jaxpba.fem as fem
+    # the same drop through the public path, jaxpba.simulate with the core's ImplicitEuler,
+    # over the same steps (its first steps are free fall, which the warm start solves in 0
+    # Newton iterations: a shorter run would time only those)
     for n in ([sizes[0]] if baseline else []):
         mesh, scene = _box_scene(n, np.float64)
         s0 = scene.initial_state()
-        k = 3 if n == sizes[0] else 1
+        k = steps
         for name, integ in (("implicit_euler_simulate", jp.ImplicitEuler(rtol=1e-6)),):
             f = jax.jit(lambda sc, st: jp.simulate(sc, st, dt, k, integrator=integ, save_every=k).final.x)
             comp, best, _ = _compile_then_time(f, scene, s0)
