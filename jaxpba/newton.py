@@ -128,7 +128,7 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
              scale=None, step_bound: Optional[Callable] = None, max_iters: int = 20, rtol=1e-6, atol=0.0,
              cg_tol=1e-10, cg_maxiter: int = 500, eta_max=1e-2, line_search: int = 8, max_step=math.inf,
              armijo=1e-4, dual0=None, dual_residual: Optional[Callable] = None, step_rtol=0.0,
-             filter_schedule=None):
+             filter_schedule=None, x_alt=None):
     """Projected Newton from ``x0``; returns ``(x, NewtonInfo)`` (see the module docstring).
 
     Args:
@@ -166,10 +166,21 @@ def minimize(gradient: Callable, linearize: Callable, x0, *, energy: Optional[Ca
       filter_schedule: None, or ``(abs_above, exact_below)`` relative residuals: the
         Newton matrix's eigenvalue filter by residual (module docstring); ``linearize``
         then takes a ``filter`` keyword.
+      x_alt: None, or another starting point (shape of x0, e.g. the predictor moved by a
+        free fall): the iteration starts from whichever of ``x0`` and ``x_alt`` has the
+        lower merit (energy; residual norm without one), ``x0`` where x_alt's is not finite.
     """
     dtype = x0.dtype
     eps = jnp.finfo(dtype).eps
     tiny = jnp.finfo(dtype).tiny
+    if x_alt is not None:
+        def first(r):
+            return r[0] if isinstance(r, tuple) else r
+        if energy is not None:
+            better = first(energy(x_alt)) < first(energy(x0))
+        else:
+            better = _norm(gradient(x_alt)) < _norm(gradient(x0))
+        x0 = jnp.where(better, jnp.asarray(x_alt, dtype), x0)
     g0 = gradient(x0)
     n0 = _norm(g0)
     if callable(scale):

@@ -26,7 +26,7 @@ where the energy cannot decide (round-off; :mod:`jaxpba.newton`). This is the cl
   back to clamped on negative curvature), assembled in float32 (the residual and the
   stopping rule stay in the state's dtype);
 * warm start from the predictor, or the predictor moved by the constant forces' free
-  acceleration where that lowers the merit (:func:`_warm_start`: a free fall starts at
+  acceleration where that lowers the merit (:func:`_free_fall_guess`: a free fall starts at
   its solution), inexact Newton (forcing term), bounded step
   (``max_step`` [m] per particle and Newton iteration), a feasibility filter (effects'
   ``feasible_step(x, dx, ctx)``: log-J models never cross J <= 0), a line search that
@@ -262,28 +262,32 @@ def _force_scale(system, x, v, t, ctx, free):
     return out
 
 
-def _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy, gradient):
-    """Newton's starting point: the predictor ``x_pred`` or the predictor moved by the
-    constant forces' free acceleration, ``x_pred + dt^2 M^-1 f_c`` on the free particles
-    (``f_c``: the forces of effects without a linearisation, gravity; the exact solution
-    of a free fall), whichever has the lower merit (energy, else residual norm). The
-    guess moves no particle that a stiffness couples (no stiff effect sees a different
-    configuration than a rigid shift would give), so it costs two merit evaluations and
-    saves the Newton iterations that rediscover the fall. x_pred where no effect applies
-    a constant force."""
+def _reads_state(effect, x, v, t, ctx):
+    """False if ``effect.force(x, v, t, ctx)`` uses neither x nor v (a constant force such
+    as gravity; static: from the traced program of the force, as :func:`_reads_velocity`)."""
+    jaxpr = jax.make_jaxpr(lambda x_, v_: effect.force(x_, v_, t, ctx))(x, v).jaxpr
+    ins = jaxpr.invars
+    return any(a is b for eq in jaxpr.eqns for a in eq.invars for b in ins) or \
+        any(a is b for a in jaxpr.outvars for b in ins)
+
+
+def _free_fall_guess(system, x_pred, v0, t1, ctx, free, Mh):
+    """The predictor moved by the constant forces' free acceleration, ``x_pred + dt^2 M^-1
+    f_c`` on the free particles (``f_c``: the forces that read neither x nor v, gravity;
+    the exact solution of a free fall), or None where no effect applies a constant force.
+    Newton starts from it where its merit is lower than the predictor's
+    (:func:`jaxpba.newton.minimize`'s ``x_alt``: compared inside the solve, so neither
+    merit evaluation is traced for differentiation); it saves the Newton iterations that
+    rediscover the fall (0 instead of 3 on a falling FEM box's first steps)."""
     const = []
     for e in system.effects:
-        f = e.force(x_pred, v0, t1, ctx)
-        if f is not None and e.linearize(x_pred, v0, t1, ctx) is None and not _reads_velocity(e, x_pred, t1, ctx):
-            const.append(f.astype(x_pred.dtype))
+        if not _reads_state(e, x_pred, v0, t1, ctx):
+            f = e.force(x_pred, v0, t1, ctx)
+            if f is not None:
+                const.append(f.astype(x_pred.dtype))
     if not const:
-        return x_pred
-    x_c = x_pred + free * sum(const) / Mh
-    if energy is not None:
-        better = energy(x_c)[0] < energy(x_pred)[0]
-    else:
-        better = jnp.sum(gradient(x_c) ** 2) < jnp.sum(gradient(x_pred) ** 2)
-    return jnp.where(better, x_c, x_pred)
+        return None
+    return jax.lax.stop_gradient(x_pred + free * sum(const) / Mh)
 
 
 #: the relative tolerance never goes below this many machine epsilons of the state dtype
@@ -448,8 +452,8 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         xe = jnp.where(free > 0, x, x_pred)
         here = jnp.maximum(_force_scale(system, xe, (xe - x0) / dt, t1, ctx, free), inertia)
         return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
-    x_start = _warm_start(system, x_pred, v0, t1, ctx, free, Mh, energy if use_energy else None, gradient)
-    x1, info = _newton.root(gradient, linearize, x_start, adjoint_precond=lambda w: w / Mh,
+    x_alt = _free_fall_guess(system, x_pred, v0, t1, ctx, free, Mh)
+    x1, info = _newton.root(gradient, linearize, x_pred, x_alt=x_alt, adjoint_precond=lambda w: w / Mh,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
