@@ -290,6 +290,14 @@ def _free_fall_guess(system, x_pred, v0, t1, ctx, free, Mh):
     return jax.lax.stop_gradient(x_pred + free * sum(const) / Mh)
 
 
+#: the adjoint CG solve of a step's gradient stops at this fraction of the step's rtol
+#: (relative residual; never below 1e-12 in float64, 1e-6 in float32). The step itself is
+#: only solved to rtol, so a tighter adjoint adds CG iterations, not accuracy: on the
+#: 100-step implicit FEM beam (rtol 1e-6), 1e-10 gives a gradient within 2.8e-7 of central
+#: differences (1e-12: 7.4e-7, the difference's own noise; 1e-9: 4.5e-6) with ~15 % fewer
+#: adjoint iterations (fwd+bwd / fwd 2.2 -> 2.0, wall)
+ADJOINT_RTOL = 1e-4
+
 #: the relative tolerance never goes below this many machine epsilons of the state dtype
 RTOL_FLOOR_EPS = 500.0
 #: the residual's rounding floor in units of ``eps |A| |x|`` (see :func:`rounding_floor`)
@@ -453,7 +461,9 @@ def implicit_euler_step(system, x0, v0, t, dt, *, newton_iters=100, rtol=1e-6, a
         here = jnp.maximum(_force_scale(system, xe, (xe - x0) / dt, t1, ctx, free), inertia)
         return jnp.maximum(here, jnp.minimum(pred_scale, PREDICTOR_SCALE_CAP * here))
     x_alt = _free_fall_guess(system, x_pred, v0, t1, ctx, free, Mh)
+    adjoint_tol = max(ADJOINT_RTOL * rtol, 1e-12 if dtype == jnp.float64 else 1e-6)
     x1, info = _newton.root(gradient, linearize, x_pred, x_alt=x_alt, adjoint_precond=lambda w: w / Mh,
+                            adjoint_tol=adjoint_tol,
                             energy=energy if use_energy else None, scale=scale,
                             step_bound=_step_bound(system, ctx), max_iters=newton_iters, rtol=rtol, atol=atol,
                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, line_search=line_search, max_step=max_step,
