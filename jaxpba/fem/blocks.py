@@ -40,52 +40,7 @@ SWEEPS = 4
 def _jacobi3(a, sweeps=5):
     """Cyclic Jacobi on a dict {(i, j): (E,)} (i <= j) of a symmetric 3x3 batch:
     (w [3], Q [3][3] lists of (E,) arrays, Q's columns the eigenvectors)."""
-    keys = sorted(a)
-    d = 3
-    pairs = list(itertools.combinations(range(d), 2))
-
-    def get(a, i, j):
-        return a[(i, j)] if i <= j else a[(j, i)]
-
-    def rotate(a, Q, p, q):
-        app, aqq, apq = a[(p, p)], a[(q, q)], a[(p, q)]
-        small = jnp.abs(apq) < 1e-30
-        tau = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
-        t = jnp.sign(tau) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
-        t = jnp.where(tau == 0, 1.0, t)
-        t = jnp.where(small, 0.0, t)
-        c = 1.0 / jnp.sqrt(1.0 + t * t)
-        s = t * c
-        b = dict(a)
-        for r in range(d):
-            if r in (p, q):
-                continue
-            arp, arq = get(a, r, p), get(a, r, q)
-            b[tuple(sorted((r, p)))] = c * arp - s * arq
-            b[tuple(sorted((r, q)))] = s * arp + c * arq
-        b[(p, p)] = c * c * app - 2.0 * s * c * apq + s * s * aqq
-        b[(q, q)] = s * s * app + 2.0 * s * c * apq + c * c * aqq
-        b[(p, q)] = (c * c - s * s) * apq + s * c * (app - aqq)
-        Qn = [row[:] for row in Q]
-        for r in range(d):
-            Qn[r][p] = c * Q[r][p] - s * Q[r][q]
-            Qn[r][q] = s * Q[r][p] + c * Q[r][q]
-        return b, Qn
-
-    one, zero = jnp.ones_like(a[(0, 0)]), jnp.zeros_like(a[(0, 0)])
-
-    def sweep(_, carry):
-        av, Qv = carry
-        aa = dict(zip(keys, av))
-        Q = [list(Qv[3 * r:3 * r + 3]) for r in range(3)]
-        for p, q in pairs:
-            aa, Q = rotate(aa, Q, p, q)
-        return tuple(aa[k] for k in keys), tuple(Q[r][c] for r in range(3) for c in range(3))
-
-    Q0 = tuple(one if r == c else zero for r in range(3) for c in range(3))
-    av, Qv = jax.lax.fori_loop(0, sweeps, sweep, (tuple(a[k] for k in keys), Q0))
-    aa = dict(zip(keys, av))
-    return [aa[(i, i)] for i in range(3)], [list(Qv[3 * r:3 * r + 3]) for r in range(3)]
+    return _eig.jacobi_entries(a, 3, sweeps)
 
 
 def _swap(w, Q, i, j):

@@ -22,21 +22,19 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["jacobi_eigh", "fast_svd_rv", "projected_hessian", "exact_hessian"]
+__all__ = ["jacobi_entries", "jacobi_eigh", "fast_svd_rv", "projected_hessian", "exact_hessian"]
 
 
-def jacobi_eigh(A, sweeps: int = 5):
-    """Eigen-decomposition of a batch (E, d, d) of symmetric matrices by cyclic Jacobi.
-
-    Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T`` (unsorted). The rotations
-    act on the (E,) entries elementwise (no batched small matrix products, which XLA
-    CPU runs one element at a time).
-    """
-    d = A.shape[-1]
+def jacobi_entries(a: dict, d: int, sweeps: int = 5):
+    """Cyclic Jacobi on the entries of a batch of symmetric d x d matrices, given as a dict
+    ``{(i, j): (E,)}`` (i <= j). Returns ``(w, Q)``: the eigenvalues as a list of d (E,)
+    arrays and the eigenvectors as a d x d list of lists of (E,) arrays (``Q[r][m]``:
+    component r of vector m), unsorted. Every rotation acts on the (E,) entries
+    elementwise (no batched small matrix products, which XLA CPU runs one element at a
+    time)."""
+    keys = sorted(a)
     pairs = list(itertools.combinations(range(d), 2))
-    a = {(i, j): A[:, i, j] for i in range(d) for j in range(i, d)}
-    one, zero = jnp.ones_like(A[:, 0, 0]), jnp.zeros_like(A[:, 0, 0])
-    Q = [[one if i == j else zero for j in range(d)] for i in range(d)]
+    one, zero = jnp.ones_like(a[(0, 0)]), jnp.zeros_like(a[(0, 0)])
 
     def get(a, i, j):
         return a[(i, j)] if i <= j else a[(j, i)]
@@ -68,22 +66,27 @@ def jacobi_eigh(A, sweeps: int = 5):
             Qn[r][q] = s * Q[r][p] + c * Q[r][q]
         return b, Qn
 
-    keys = sorted(a)
-
     def sweep(_, carry):
         av, Qv = carry
-        a = dict(zip(keys, av))
+        aa = dict(zip(keys, av))
         Q = [list(Qv[r * d:(r + 1) * d]) for r in range(d)]
         for p, q in pairs:
-            a, Q = rotate(a, Q, p, q)
-        return tuple(a[k] for k in keys), tuple(Q[r][c] for r in range(d) for c in range(d))
+            aa, Q = rotate(aa, Q, p, q)
+        return tuple(aa[k] for k in keys), tuple(Q[r][c] for r in range(d) for c in range(d))
 
-    av, Qv = jax.lax.fori_loop(0, sweeps, sweep, (tuple(a[k] for k in keys),
-                                                   tuple(Q[r][c] for r in range(d) for c in range(d))))
-    a = dict(zip(keys, av))
-    w = jnp.stack([a[(i, i)] for i in range(d)], -1)
-    Qm = jnp.stack([jnp.stack(Qv[r * d:(r + 1) * d], -1) for r in range(d)], -2)
-    return w, Qm
+    Q0 = tuple(one if r == c else zero for r in range(d) for c in range(d))
+    av, Qv = jax.lax.fori_loop(0, sweeps, sweep, (tuple(a[k] for k in keys), Q0))
+    aa = dict(zip(keys, av))
+    return [aa[(i, i)] for i in range(d)], [list(Qv[r * d:(r + 1) * d]) for r in range(d)]
+
+
+def jacobi_eigh(A, sweeps: int = 5):
+    """Eigen-decomposition of a batch (E, d, d) of symmetric matrices by cyclic Jacobi
+    (:func:`jacobi_entries`). Returns (w (E, d), Q (E, d, d)) with ``A = Q diag(w) Q^T``
+    (unsorted)."""
+    d = A.shape[-1]
+    w, Q = jacobi_entries({(i, j): A[:, i, j] for i in range(d) for j in range(i, d)}, d, sweeps)
+    return jnp.stack(w, -1), jnp.stack([jnp.stack(Q[r], -1) for r in range(d)], -2)
 
 
 def _det(M):
