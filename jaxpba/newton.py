@@ -81,9 +81,10 @@ class NewtonInfo(NamedTuple):
     iterations), ``residual`` (final |g| / scale), ``converged`` (bool) and ``fallback``
     (int32: iterations whose step came from the residual fallback line search) and
     ``floor`` (the residual's rounding floor at the last linearisation / scale: what
-    rounding x in this dtype leaves of the residual; above ``rtol`` no iterate of the
-    dtype can meet the tolerance by its residual, e.g. very stiff springs in float32;
-    0 where ``linearize`` gives no floor)."""
+    rounding x in this dtype leaves of the residual; above ``rtol`` the residual alone
+    cannot certify convergence, only the rounding-floor stop's few-ulp Newton steps can,
+    and near 1 nothing can, e.g. very stiff springs in float32; 0 where ``linearize``
+    gives no floor)."""
 
     iterations: jnp.ndarray
     cg_iterations: jnp.ndarray

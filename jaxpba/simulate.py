@@ -318,9 +318,10 @@ class SolverStats:
       num_unconverged: () number of steps that did not converge.
       first_unconverged: () first step (1-based) that did not converge, -1 if none.
       max_floor: () largest rounding floor of a step's residual relative to its force
-        scale (:class:`jaxpba.newton.NewtonInfo` ``floor``): where it exceeds the
-        integrator's ``rtol``, the dtype cannot resolve the forces to that tolerance
-        (e.g. ks = 1e8 N springs in float32), and the warning says so.
+        scale (:class:`jaxpba.newton.NewtonInfo` ``floor``). Where steps did not converge
+        and it reaches both ``FLOOR_HINT`` (0.1) and the integrator's ``rtol``, the dtype
+        cannot resolve the forces (e.g. ks = 1e8 N springs in float32), and the warning
+        says so.
     """
 
     newton: jnp.ndarray

@@ -81,7 +81,9 @@ def test_unconverged_steps_are_reported():
 @pytest.mark.parametrize("kw, field", [({"newton_iters": 0}, "newton_iters"), ({"cg_maxiter": 0}, "cg_maxiter"),
                                        ({"rtol": float("nan")}, "rtol"), ({"atol": -1.0}, "atol"),
                                        ({"cg_tol": -1e-3}, "cg_tol"), ({"line_search": -1}, "line_search"),
-                                       ({"max_step": 0.0}, "max_step")])
+                                       ({"max_step": 0.0}, "max_step"), ({"eigen_filter": 0.1}, "eigen_filter"),
+                                       ({"eigen_filter": (0.01, 0.1)}, "eigen_filter"),
+                                       ({"eigen_filter": (float("nan"), 0.0)}, "eigen_filter")])
 def test_bad_settings_raise(kw, field):
     with pytest.raises(ValueError, match=rf"ImplicitEuler\.{field}"):
         jp.ImplicitEuler(**kw)

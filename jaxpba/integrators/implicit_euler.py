@@ -216,12 +216,18 @@ def _has_full_energy(system, x, v, t, ctx):
     return True
 
 
+def _uses_inputs(fn, *args) -> bool:
+    """True if the traced program of ``fn(*args)`` reads any of its inputs (static; any
+    use counts as a dependence)."""
+    jaxpr = jax.make_jaxpr(fn)(*args).jaxpr
+    ins = jaxpr.invars
+    return any(a is b for eq in jaxpr.eqns for a in eq.invars for b in ins) or \
+        any(a is b for a in jaxpr.outvars for b in ins)
+
+
 def _reads_velocity(effect, x, t, ctx):
-    """False if ``effect.force(x, v, t, ctx)`` does not use v at all (static: from the
-    traced program of the force as a function of v; any use counts as a dependence)."""
-    jaxpr = jax.make_jaxpr(lambda v: effect.force(x, v, t, ctx))(jnp.zeros_like(x)).jaxpr
-    v = jaxpr.invars[0]
-    return any(v is a for eq in jaxpr.eqns for a in eq.invars) or any(v is a for a in jaxpr.outvars)
+    """False if ``effect.force(x, v, t, ctx)`` does not use v at all."""
+    return _uses_inputs(lambda v: effect.force(x, v, t, ctx), jnp.zeros_like(x))
 
 
 def _dissipation(system, x0, t1, dt, ctx, free):
@@ -264,11 +270,8 @@ def _force_scale(system, x, v, t, ctx, free):
 
 def _reads_state(effect, x, v, t, ctx):
     """False if ``effect.force(x, v, t, ctx)`` uses neither x nor v (a constant force such
-    as gravity; static: from the traced program of the force, as :func:`_reads_velocity`)."""
-    jaxpr = jax.make_jaxpr(lambda x_, v_: effect.force(x_, v_, t, ctx))(x, v).jaxpr
-    ins = jaxpr.invars
-    return any(a is b for eq in jaxpr.eqns for a in eq.invars for b in ins) or \
-        any(a is b for a in jaxpr.outvars for b in ins)
+    as gravity)."""
+    return _uses_inputs(lambda x_, v_: effect.force(x_, v_, t, ctx), x, v)
 
 
 def _free_fall_guess(system, x_pred, v0, t1, ctx, free, Mh):
@@ -547,8 +550,15 @@ class ImplicitEuler(Integrator):
         if self.precond not in ("lattice", "block_jacobi"):
             raise ValueError(f"{owner}.precond: expected 'lattice' or 'block_jacobi', got {self.precond!r}")
         ef = self.eigen_filter
-        if ef is not None and not (len(ef) == 2 and all(float(a) >= 0 for a in ef)):
-            raise ValueError(f"{owner}.eigen_filter: expected None or (abs_above, exact_below) >= 0, got {ef!r}")
+        if ef is not None:
+            try:
+                pair = tuple(float(a) for a in ef)
+            except (TypeError, ValueError):
+                pair = ()
+            if not (len(pair) == 2 and all(0 <= a < math.inf for a in pair) and pair[1] <= pair[0]):
+                raise ValueError(f"{owner}.eigen_filter: expected None or (abs_above, exact_below) with "
+                                 f"0 <= exact_below <= abs_above, got {ef!r}")
+            object.__setattr__(self, "eigen_filter", pair)    # hashable (a static field)
         if self.merit not in ("auto", "energy", "residual"):
             raise ValueError(f"{owner}.merit: expected 'auto', 'energy' or 'residual', got {self.merit!r}")
 
