@@ -3,6 +3,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from jaxpba.bench import cloth, common, effects
 from jaxpba.bench import ensemble as ensemble_bench
 
@@ -110,3 +112,13 @@ def test_compile_bench_phases_and_program_size():
     assert abs(rec["trace_s"] + rec["lower_s"] - rec["trace_lower_s"]) < 1e-9
     h = rec["hlo"]
     assert h["while_loops"] == 1 and h["kernels"] >= 1 and h["lines"] > 10
+
+
+def test_grad_bench_modes_and_gradient():
+    from jaxpba.bench import grad as grad_bench
+    with pytest.raises(SystemExit, match="unknown mode 'sometimes'"):
+        grad_bench.main(["--checkpoints", "true,sometimes"])
+    doc = grad_bench.main(["--n", "3", "--steps", "16", "--checkpoints", "true", "--no-baseline", "--repeats", "1"])
+    rows = doc["results"]
+    assert [(r["case"], r["checkpoint"], r["steps"]) for r in rows] == [("jaxpba_lattice", True, 16)]
+    assert rows[0]["save_every"] == 4 and rows[0]["grad_finite"] and rows[0]["grad_norm"] > 0

@@ -1,4 +1,4 @@
-"""``python -m jaxpba.bench grad [--n 32] [--steps 1000 10000]``
+"""``python -m jaxpba.bench grad [--n 32] [--steps 1000 10000] [--checkpoints plain,step,true,segments]``
 
 Forward against forward+backward on the benchmark cloth (n x n, lattice springs,
 ks = 50, kd = 0.5, dt = 1e-4, symplectic Euler, float32): loss = sum of final heights,
@@ -66,8 +66,18 @@ def main(argv):
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--steps", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--checkpoints", default="plain,step,true,segments",
+                    help="checkpoint modes to run (comma-separated; 'plain' is no checkpointing: at 256 x 256 and "
+                         "10^4 steps it needs tens of GB)")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the plain-JAX baseline")
     ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
+    names = {"plain": False, "step": "step", "true": True, "segments": "segments"}
+    modes = []
+    for m in a.checkpoints.split(","):
+        if m.strip().lower() not in names:
+            raise SystemExit(f"--checkpoints: unknown mode {m!r}; choose from {sorted(names)}")
+        modes.append(names[m.strip().lower()])
     scene = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     lat = scene.effects[0]
     from ..lattice import family_shape
@@ -75,7 +85,7 @@ def main(argv):
     state = scene.initial_state()
     results = []
     for steps in a.steps:
-        for ckpt in (False, "step", True, "segments"):
+        for ckpt in modes:
             every = _segment(steps) if ckpt is True else steps
 
             def loss(ks, sc, st, steps=steps, every=every, ckpt=ckpt):
@@ -101,18 +111,19 @@ def main(argv):
             })
             log(f"  fwd {1e3 * t_f:.1f} ms, fwd+bwd {1e3 * t_b:.1f} ms (x{t_b / t_f:.2f}), peak {m_b:.1f} MB")
     base_steps = min(a.steps)
-    log(f"grad n={a.n} steps={base_steps} plain-JAX gather/scatter baseline (peers)")
-    bl, bargs = _plain_jax_loss(a.n, base_steps)
-    _, t_f, _ = best_time(jax.jit(bl), *bargs, repeats=a.repeats)
-    _, t_b, _ = best_time(jax.jit(jax.value_and_grad(bl)), *bargs, repeats=a.repeats)
-    m_b, _ = _memory_mb(jax.value_and_grad(bl), *bargs)
-    results.append({"n": a.n, "steps": base_steps, "checkpoint": False, "case": "plain_jax_baseline",
-                    "fwd_ms": 1e3 * t_f, "fwd_bwd_ms": 1e3 * t_b, "ratio_fwd_bwd_vs_fwd": t_b / t_f,
-                    "fwd_steps_per_s": base_steps / t_f, "fwd_bwd_peak_mb": m_b})
-    log(f"  fwd {1e3 * t_f:.1f} ms, fwd+bwd {1e3 * t_b:.1f} ms (x{t_b / t_f:.2f}), peak {m_b:.1f} MB")
+    if not a.no_baseline:
+        log(f"grad n={a.n} steps={base_steps} plain-JAX gather/scatter baseline (peers)")
+        bl, bargs = _plain_jax_loss(a.n, base_steps)
+        _, t_f, _ = best_time(jax.jit(bl), *bargs, repeats=a.repeats)
+        _, t_b, _ = best_time(jax.jit(jax.value_and_grad(bl)), *bargs, repeats=a.repeats)
+        m_b, _ = _memory_mb(jax.value_and_grad(bl), *bargs)
+        results.append({"n": a.n, "steps": base_steps, "checkpoint": False, "case": "plain_jax_baseline",
+                        "fwd_ms": 1e3 * t_f, "fwd_bwd_ms": 1e3 * t_b, "ratio_fwd_bwd_vs_fwd": t_b / t_f,
+                        "fwd_steps_per_s": base_steps / t_f, "fwd_bwd_peak_mb": m_b})
+        log(f"  fwd {1e3 * t_f:.1f} ms, fwd+bwd {1e3 * t_b:.1f} ms (x{t_b / t_f:.2f}), peak {m_b:.1f} MB")
     summary = {}
     by = {(r["steps"], r["checkpoint"]): r for r in results if r["case"] == "jaxpba_lattice"}
-    for ck in (False, "step", True, "segments"):
+    for ck in modes:
         lo, hi = by.get((min(a.steps), ck)), by.get((max(a.steps), ck))
         if lo and hi and lo is not hi:
             summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint', 'segments': 'segments'}[ck]}"] = \
