@@ -99,7 +99,7 @@ def _tangents(n):
     return t1, cross(n, t1)
 
 
-def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
+def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
     """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
@@ -123,11 +123,11 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     its own).
     """
     t1, t2 = _tangents(n)
-    D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
-    rD = cross(r[:, None, :], D)                         # (N, 3, 3) r x d
-    IrD = mv(Iinv, rD)                                   # (N, 3, 3) angular responses I^-1 (r x d)
-    k = 1.0 / (minv + jnp.sum(IrD * rD, axis=-1))        # (N, 3) effective masses along d
-    T, kn, kt, Irn, IrT = D[:, 1:], k[:, 0], k[:, 1:], IrD[:, 0], IrD[:, 1:]
+    D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) contact frame (normal, tangents)
+    rD = cross(r[..., None, :], D)                       # (N, B, 3, 3) r x d
+    IrD = mv(Iinv[:, None], rD)                          # (N, B, 3, 3) angular responses I^-1 (r x d)
+    k = 1.0 / (minv[:, None] + jnp.sum(IrD * rD, axis=-1))   # (N, B, 3) effective masses along d
+    T, kn, kt, Irn, IrT = D[..., 1:, :], k[..., 0], k[..., 1:], IrD[..., 0, :], IrD[..., 1:, :]
     vn0 = jnp.sum(n * (v + cross(w, r)), axis=-1)
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
@@ -136,40 +136,42 @@ def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, s
     active = mask > 0
     push_active = active & (gap < -slop)
     rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
+    minv = minv[:, None]
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(c, row):
         v, w, dv, dw = c[0], c[1], c[2], c[3]
         rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
-        ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
+        ln_k, lt_k, lp_k = a_k[:, 0], a_k[:, 1:3], a_k[:, 3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
-        d = lnew - ln_k
+        d = (lnew - ln_k)[:, None]
         v = v + minv * d * nk
         w = w + Irn_k * d
         vc = v + cross(w, rk)
-        lt_new = lt_k - ktk * dot(Tk, vc)
+        lt_new = lt_k - ktk * dot(Tk, vc[:, None, :])
         mag = safe_norm(lt_new)
         lim = mu * lnew
-        lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
+        lt_new = jnp.where((mag > lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
         dlt = lt_new - lt_k
-        v = v + minv * dot(dlt, Tk.T)
-        w = w + dot(dlt, IrT_k.T)
+        v = v + minv * (dlt[:, :1] * Tk[:, 0] + dlt[:, 1:] * Tk[:, 1])
+        w = w + (dlt[:, :1] * IrT_k[:, 0] + dlt[:, 1:] * IrT_k[:, 1])
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
-        dp = lp - lp_k
+        dp = (lp - lp_k)[:, None]
         c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
-        return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
+        return c, jnp.concatenate([lnew[:, None], lt_new, lp[:, None]], -1)
 
     def sweep(carry, _):
         c, acc = carry
         c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + (acc,))
         return (c, acc), None
 
-    N = gap.shape[0]
-    c0 = jnp.stack([v, w, jnp.zeros(3, gap.dtype), jnp.zeros(3, gap.dtype)])
-    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, 4), gap.dtype)), None, length=iters)
+    N, B = gap.shape
+    z = jnp.zeros_like(v)
+    c0 = jnp.stack([v, w, z, z])
+    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, B, 4), gap.dtype)), None, length=iters)
     v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
@@ -237,9 +239,9 @@ class ImpulseContact(MaterialFields):
         dtype = P.dtype
         args = self.material.values(dtype)
         dt = jnp.asarray(dt, dtype)
-        solve = lambda *a: _solve_one(*a, self.iterations)
-        v, w, dv, dw = jax.vmap(solve, in_axes=(0,) * 8 + (None,) * 7)(
-            v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask, dt, *args)
+        pm = lambda x: jnp.swapaxes(x, 0, 1)            # point-major (N, B, ...)
+        v, w, dv, dw = _solve(v, w, 1.0 / scene.mass, kin.inv_inertia, pm(r), pm(n), pm(gap), pm(mask), dt,
+                              *args, self.iterations)
         I_w = kin.R @ scene.inertia @ jnp.swapaxes(kin.R, -1, -2)
         return v * scene.mass[:, None], mv(I_w, w), (dv, dw)
 
