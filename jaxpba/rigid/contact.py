@@ -100,27 +100,35 @@ def _tangents(n):
 
 
 def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
-    """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
+    """Sequential impulses for B bodies at once, point-major: v, w (B, 3), minv (B,),
+    Iinv (B, 3, 3) world I^-1, r, n (N, B, 3), gap, mask (N, B).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
-    (dv, dw) of the split impulse (penetrating points only).
+    (dv, dw) of the split impulse (penetrating points only), each (B, 3).
 
     Everything that does not change during the sweeps is computed once, for the three
-    directions d of each point's contact frame D = (n, t1, t2) (N, 3, 3) together (one
+    directions d of each point's contact frame D = (n, t1, t2) (N, B, 3, 3) together (one
     cross product, one matrix product, one sum; issue 12: three separate effective
     masses and two response products were 21 more kernels in the rigid throw's
     value-and-grad): the angular responses I^-1 (r x d) and effective masses
     1 / (1/M + (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in
     order (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's
-    row and returns its accumulated impulses (normal, 2 friction, split; packed (N, 4)),
-    so neither direction of differentiation indexes into arrays. The rows are separate
-    arrays, sliced here: slicing packed blocks inside the update cut kernels further
-    (433) but kept XLA from unrolling the point loop of the forward pass, which then ran
-    3.5x slower; one flat loop over all iters * N updates (370 kernels) ran the
-    value-and-grad 2x and the forward 8x slower. The point update is checkpointed and
-    its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode then stacks one
-    residual per point, not one per intermediate (each stacked residual was a kernel of
-    its own).
+    row and returns its accumulated impulses (normal, 2 friction, split; packed (N, B, 4)),
+    so neither direction of differentiation indexes into arrays. The rows are laid out
+    point-major from the start (a ``vmap`` over bodies moved the batch axis behind the
+    scanned one: a copy per row, 11 kernels in the throw's value-and-grad). The seven
+    per-point scalars (3 effective masses, 2 targets, 2 masks) are one row (N, B, 7):
+    one stacked cotangent and one zero-initialised accumulator instead of seven (with
+    the barrier below, 444 -> 423 kernels). The vector rows stay separate arrays: slicing a packed vector block (the
+    frame D or the responses I^-1 (r x d)) inside the update ran the forward pass 2.5x
+    slower on XLA CPU, with the same kernels; one flat loop over all iters * N updates
+    (370 kernels) ran the value-and-grad 2x and the forward 8x slower. The scalar row
+    passes an ``optimization_barrier`` with the carry: without it, reverse mode's
+    partial evaluation hoists the slicing of the (sweep-invariant) row out of the sweeps
+    into a loop of its own that stores every slice (430 kernels without the barrier). The point update is
+    checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3) array): reverse mode
+    then stacks one residual per point, not one per intermediate (each stacked residual
+    was a kernel of its own).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) contact frame (normal, tangents)
@@ -133,16 +141,19 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
-    active = mask > 0
-    push_active = active & (gap < -slop)
-    rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
+    active = (mask > 0).astype(gap.dtype)
+    push_active = jnp.where(gap < -slop, active, 0.0)
+    sca = jnp.concatenate([k, jnp.stack([target, push_target, active, push_active], -1)], -1)
+    rows = (r, n, T, sca, Irn, IrT)
     minv = minv[:, None]
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(c, row):
+        rk, nk, Tk, Sk, Irn_k, IrT_k, a_k = row
+        Sk, c = jax.lax.optimization_barrier((Sk, c))
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
+        knk, ktk, tgt, ptgt, act, pact = Sk[:, 0], Sk[:, 1:3], Sk[:, 3], Sk[:, 4], Sk[:, 5] > 0, Sk[:, 6] > 0
         ln_k, lt_k, lp_k = a_k[:, 0], a_k[:, 1:3], a_k[:, 3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
