@@ -116,19 +116,23 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     row and returns its accumulated impulses (normal, 2 friction, split; packed (N, B, 4)),
     so neither direction of differentiation indexes into arrays. The rows are laid out
     point-major from the start (a ``vmap`` over bodies moved the batch axis behind the
-    scanned one: a copy per row, 11 kernels in the throw's value-and-grad). The seven
-    per-point scalars (3 effective masses, 2 targets, 2 masks) are one row (N, B, 7):
-    one stacked cotangent and one zero-initialised accumulator instead of seven (with
-    the barrier below, 444 -> 423 kernels). The vector rows stay separate arrays: slicing a packed vector block (the
-    frame D or the responses I^-1 (r x d)) inside the update ran the forward pass 2.5x
-    slower on XLA CPU, with the same kernels; one flat loop over all iters * N updates
-    (370 kernels) ran the value-and-grad 2x and the forward 8x slower. The scalar row
-    passes an ``optimization_barrier`` with the carry: without it, reverse mode's
-    partial evaluation hoists the slicing of the (sweep-invariant) row out of the sweeps
-    into a loop of its own that stores every slice (430 kernels without the barrier). The point update is
-    checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3) array): reverse mode
-    then stacks one residual per point, not one per intermediate (each stacked residual
-    was a kernel of its own).
+    scanned one: a copy per row, 11 kernels in the throw's value-and-grad). Every row
+    that reverse mode differentiates costs a stacked cotangent, a zero-initialised
+    accumulator and a sum over the sweeps, so they are packed: the seven per-point
+    scalars (3 effective masses, 2 targets, 2 masks) in one (N, B, 7) row, the lever and
+    the normal's angular response in one (N, B, 2, 3) row (the throw: 444 -> 404
+    kernels). No row holds more than 8 numbers per point: XLA CPU runs the kernels of a
+    loop body one after the other only while its buffers are small, otherwise through
+    its concurrent executor, whose bookkeeping per kernel made the throw's forward pass
+    2.5x slower (measured: a row of 9 numbers, the frame D or all responses I^-1 (r x d),
+    576 bytes for its 8 points, switched the executor; 7 numbers did not). The packed rows pass an
+    ``optimization_barrier`` with the carry: without it, reverse mode's partial
+    evaluation hoists their (sweep-invariant) slicing out of the sweeps into a loop of
+    its own that stores every slice (20 kernels). One flat loop over all iters * N
+    updates (370 kernels) ran the value-and-grad 2x and the forward 8x slower. The point
+    update is checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3) array):
+    reverse mode then stacks one residual per point, not one per intermediate (each
+    stacked residual was a kernel of its own).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) contact frame (normal, tangents)
@@ -144,14 +148,15 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     active = (mask > 0).astype(gap.dtype)
     push_active = jnp.where(gap < -slop, active, 0.0)
     sca = jnp.concatenate([k, jnp.stack([target, push_target, active, push_active], -1)], -1)
-    rows = (r, n, T, sca, Irn, IrT)
+    rows = (n, T, sca, jnp.stack([r, Irn], -2), IrT)
     minv = minv[:, None]
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(c, row):
-        rk, nk, Tk, Sk, Irn_k, IrT_k, a_k = row
-        Sk, c = jax.lax.optimization_barrier((Sk, c))
+        nk, Tk, Sk, RI_k, IrT_k, a_k = row
+        Sk, RI_k, c = jax.lax.optimization_barrier((Sk, RI_k, c))
+        rk, Irn_k = RI_k[:, 0], RI_k[:, 1]
         v, w, dv, dw = c[0], c[1], c[2], c[3]
         knk, ktk, tgt, ptgt, act, pact = Sk[:, 0], Sk[:, 1:3], Sk[:, 3], Sk[:, 4], Sk[:, 5] > 0, Sk[:, 6] > 0
         ln_k, lt_k, lp_k = a_k[:, 0], a_k[:, 1:3], a_k[:, 3]
