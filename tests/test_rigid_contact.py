@@ -172,3 +172,26 @@ def test_penetration_is_resolved_without_adding_energy(ground_boxes):
     np.testing.assert_allclose(y[-1], rest, atol=1e-5)              # on the surface
     assert ke.max() < 1e-6                                          # no energy from the push-out
     assert y[10, 2] < 0                                             # bounded recovery speed (1 m/s)
+
+
+def test_impulse_contact_bodies_are_solved_independently():
+    # ImpulseContact solves all bodies in one batched solve: bodies with different point
+    # counts (padded rows), masses and inertias against two colliders must move exactly
+    # as if each were alone in its scene (no body-body contact in this model)
+    contact = rb.ImpulseContact.create([rb.Plane.create(), jaxpba.Sphere.create((0.6, 0.0, 0.0), 0.3)],
+                                       restitution=0.4, friction=0.6)
+    bodies = [rb.box((0.2, 0.4, 0.6), density=500.0), rb.capsule(0.1, 0.4, density=300.0)]
+    x = [[0.0, 0.35, 0.0], [0.55, 0.5, 0.05]]
+    v = [[1.0, -2.0, 0.0], [0.0, -1.5, 0.3]]
+    om = [[1.0, 2.0, 0.0], [-2.0, 0.5, 1.0]]
+
+    def run(idx):
+        scene = rb.RigidScene.create([bodies[i] for i in idx], effects=[rb.Gravity.create()], contact=contact)
+        s0 = scene.initial_state(x=[x[i] for i in idx], v=[v[i] for i in idx], omega=[om[i] for i in idx])
+        return jaxpba.simulate(scene, s0, 2e-3, 300).final
+
+    both, alone = run([0, 1]), [run([i]) for i in (0, 1)]
+    for i in (0, 1):
+        for f in ("x", "q", "P", "L"):
+            np.testing.assert_allclose(getattr(both, f)[i], getattr(alone[i], f)[0], rtol=1e-9, atol=1e-12)
+    assert abs(float(both.x[0, 0]) - x[0][0]) > 0.1           # the box slid on the ground (friction acted)

@@ -107,14 +107,14 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     (dv, dw) of the split impulse (penetrating points only), each (B, 3).
 
     Everything that does not change during the sweeps is computed once, for the three
-    directions d of each point's contact frame D = (n, t1, t2) (N, B, 3, 3) together (one
-    cross product, one matrix product, one sum; issue 12: three separate effective
+    directions d of each point's contact frame D = (n, t1, t2) (N, B, 3, 3) together
+    (one cross product, one matrix product, one sum; issue 12: three separate effective
     masses and two response products were 21 more kernels in the rigid throw's
-    value-and-grad): the angular responses I^-1 (r x d) and effective masses
-    1 / (1/M + (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in
-    order (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's
-    row and returns its accumulated impulses (normal, 2 friction, split; packed (N, B, 4)),
-    so neither direction of differentiation indexes into arrays. The rows are laid out
+    value-and-grad): the angular responses I^-1 (r x d) and effective masses 1 / (1/M +
+    (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in order
+    (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's row and
+    returns its accumulated impulses (normal, 2 friction, split; packed (N, B, 4)), so
+    neither direction of differentiation indexes into arrays. The rows are laid out
     point-major from the start (a ``vmap`` over bodies moved the batch axis behind the
     scanned one: a copy per row, 11 kernels in the throw's value-and-grad). Every row
     that reverse mode differentiates costs a stacked cotangent, a zero-initialised
@@ -124,18 +124,18 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     kernels). No row holds more than 8 numbers per point: XLA CPU runs the kernels of a
     loop body one after the other only while its buffers are small, otherwise through
     its concurrent executor, whose bookkeeping per kernel made the throw's forward pass
-    2.5x slower (measured: a row of 9 numbers, the frame D or all responses I^-1 (r x d),
-    576 bytes for its 8 points, switched the executor; 7 numbers did not). The packed rows pass an
-    ``optimization_barrier`` with the carry: without it, reverse mode's partial
-    evaluation hoists their (sweep-invariant) slicing out of the sweeps into a loop of
-    its own that stores every slice (20 kernels). One flat loop over all iters * N
-    updates (370 kernels) ran the value-and-grad 2x and the forward 8x slower. The point
-    update is checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3) array):
-    reverse mode then stacks one residual per point, not one per intermediate (each
-    stacked residual was a kernel of its own).
+    2.5x slower (measured: a row of 9 numbers, the frame D or all responses I^-1 (r x
+    d), 576 bytes for its 8 points, switched the executor; 7 numbers did not). The
+    packed rows pass an ``optimization_barrier`` with the carry: without it, reverse
+    mode's partial evaluation hoists their (sweep-invariant) slicing out of the sweeps
+    into a loop of its own that stores every slice (20 kernels). One flat loop over all
+    iters * N updates (370 kernels) ran the value-and-grad 2x and the forward 8x slower.
+    The point update is checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3)
+    array): reverse mode then stacks one residual per point, not one per intermediate
+    (each stacked residual was a kernel of its own).
     """
     t1, t2 = _tangents(n)
-    D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) contact frame (normal, tangents)
+    D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) frame (normal, tangents)
     rD = cross(r[..., None, :], D)                       # (N, B, 3, 3) r x d
     IrD = mv(Iinv[:, None], rD)                          # (N, B, 3, 3) angular responses I^-1 (r x d)
     k = 1.0 / (minv[:, None] + jnp.sum(IrD * rD, axis=-1))   # (N, B, 3) effective masses along d
