@@ -171,8 +171,8 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
         lim = mu * lnew
         lt_new = jnp.where((mag > lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
         dlt = lt_new - lt_k
-        v = v + minv * (dlt[:, :1] * Tk[:, 0] + dlt[:, 1:] * Tk[:, 1])
-        w = w + (dlt[:, :1] * IrT_k[:, 0] + dlt[:, 1:] * IrT_k[:, 1])
+        v = v + minv * jnp.sum(dlt[:, :, None] * Tk, axis=1)
+        w = w + jnp.sum(dlt[:, :, None] * IrT_k, axis=1)
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
         dp = (lp - lp_k)[:, None]
