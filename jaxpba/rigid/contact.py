@@ -171,6 +171,8 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
         lim = mu * lnew
         lt_new = jnp.where((mag > lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
         dlt = lt_new - lt_k
+        # a sum over the tangent axis: reverse mode broadcasts it (a sum of the two
+        # components transposed into padded copies, 4 kernels of the reverse point loop)
         v = v + minv * jnp.sum(dlt[:, :, None] * Tk, axis=1)
         w = w + jnp.sum(dlt[:, :, None] * IrT_k, axis=1)
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
