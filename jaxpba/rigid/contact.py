@@ -99,77 +99,97 @@ def _tangents(n):
     return t1, cross(n, t1)
 
 
-def _solve_one(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
-    """Sequential impulses for one body: v, w (3,), r, n (N,3), gap, mask (N,).
+def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop, iters):
+    """Sequential impulses for B bodies at once, point-major: v, w (B, 3), minv (B,),
+    Iinv (B, 3, 3) world I^-1, r, n (N, B, 3), gap, mask (N, B).
 
     Returns the contact-corrected (v, w) and the position-correction pseudo-velocities
-    (dv, dw) of the split impulse (penetrating points only).
+    (dv, dw) of the split impulse (penetrating points only), each (B, 3).
 
     Everything that does not change during the sweeps is computed once, for the three
-    directions d of each point's contact frame D = (n, t1, t2) (N, 3, 3) together (one
-    cross product, one matrix product, one sum; issue 12: three separate effective
+    directions d of each point's contact frame D = (n, t1, t2) (N, B, 3, 3) together
+    (one cross product, one matrix product, one sum; issue 12: three separate effective
     masses and two response products were 21 more kernels in the rigid throw's
-    value-and-grad): the angular responses I^-1 (r x d) and effective masses
-    1 / (1/M + (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in
-    order (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's
-    row and returns its accumulated impulses (normal, 2 friction, split; packed (N, 4)),
-    so neither direction of differentiation indexes into arrays. The rows are separate
-    arrays, sliced here: slicing packed blocks inside the update cut kernels further
-    (433) but kept XLA from unrolling the point loop of the forward pass, which then ran
-    3.5x slower; one flat loop over all iters * N updates (370 kernels) ran the
-    value-and-grad 2x and the forward 8x slower. The point update is checkpointed and
-    its carry packed (v, w, dv, dw as one (4, 3) array): reverse mode then stacks one
-    residual per point, not one per intermediate (each stacked residual was a kernel of
-    its own).
+    value-and-grad): the angular responses I^-1 (r x d) and effective masses 1 / (1/M +
+    (r x d) . I^-1 (r x d)). A sweep is a ``lax.scan`` over the points in order
+    (Gauss-Seidel; not unrolled: compile time flat in N) that reads each point's row and
+    returns its accumulated impulses (normal, 2 friction, split; packed (N, B, 4)), so
+    neither direction of differentiation indexes into arrays. The rows are laid out
+    point-major from the start (a ``vmap`` over bodies moved the batch axis behind the
+    scanned one: a copy per row, 11 kernels in the throw's value-and-grad). Every row
+    that reverse mode differentiates costs a stacked cotangent, a zero-initialised
+    accumulator and a sum over the sweeps, so they are packed: the seven per-point
+    scalars (3 effective masses, 2 targets, 2 masks) in one (N, B, 7) row, the lever and
+    the normal's angular response in one (N, B, 2, 3) row (the throw: 444 -> 404
+    kernels). No row holds more than 8 numbers per point: XLA CPU runs the kernels of a
+    loop body one after the other only while its buffers are small, otherwise through
+    its concurrent executor, whose bookkeeping per kernel made the throw's forward pass
+    2.5x slower (measured: a row of 9 numbers, the frame D or all responses I^-1 (r x
+    d), 576 bytes for its 8 points, switched the executor; 7 numbers did not). The
+    packed rows pass an ``optimization_barrier`` with the carry: without it, reverse
+    mode's partial evaluation hoists their (sweep-invariant) slicing out of the sweeps
+    into a loop of its own that stores every slice (20 kernels). One flat loop over all
+    iters * N updates (370 kernels) ran the value-and-grad 2x and the forward 8x slower.
+    The point update is checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3)
+    array): reverse mode then stacks one residual per point, not one per intermediate
+    (each stacked residual was a kernel of its own).
     """
     t1, t2 = _tangents(n)
-    D = jnp.stack([n, t1, t2], -2)                       # (N, 3, 3) contact frame (normal, tangents)
-    rD = cross(r[:, None, :], D)                         # (N, 3, 3) r x d
-    IrD = mv(Iinv, rD)                                   # (N, 3, 3) angular responses I^-1 (r x d)
-    k = 1.0 / (minv + jnp.sum(IrD * rD, axis=-1))        # (N, 3) effective masses along d
-    T, kn, kt, Irn, IrT = D[:, 1:], k[:, 0], k[:, 1:], IrD[:, 0], IrD[:, 1:]
+    D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) frame (normal, tangents)
+    rD = cross(r[..., None, :], D)                       # (N, B, 3, 3) r x d
+    IrD = mv(Iinv[:, None], rD)                          # (N, B, 3, 3) angular responses I^-1 (r x d)
+    k = 1.0 / (minv[:, None] + jnp.sum(IrD * rD, axis=-1))   # (N, B, 3) effective masses along d
+    T, kn, kt, Irn, IrT = D[..., 1:, :], k[..., 0], k[..., 1:], IrD[..., 0, :], IrD[..., 1:, :]
     vn0 = jnp.sum(n * (v + cross(w, r)), axis=-1)
     target = jnp.where(gap >= 0, -gap / dt, 0.0)         # speculative; penetrating: no approach
     bounce = (vn0 < -vthr) & (vn0 * dt + gap < 0)
     target = jnp.where(bounce, jnp.maximum(target, -e * vn0), target)
     push_target = jnp.where(gap < -slop, jnp.minimum(-beta * (gap + slop) / dt, vmax), 0.0)
-    active = mask > 0
-    push_active = active & (gap < -slop)
-    rows = (r, n, T, kn, kt, target, push_target, active, push_active, Irn, IrT)
+    active = (mask > 0).astype(gap.dtype)
+    push_active = jnp.where(gap < -slop, active, 0.0)
+    sca = jnp.concatenate([k, jnp.stack([target, push_target, active, push_active], -1)], -1)
+    rows = (n, T, sca, jnp.stack([r, Irn], -2), IrT)
+    minv = minv[:, None]
 
     dot = lambda a, b: jnp.sum(a * b, axis=-1)
 
     def point(c, row):
+        nk, Tk, Sk, RI_k, IrT_k, a_k = row
+        Sk, RI_k, c = jax.lax.optimization_barrier((Sk, RI_k, c))
+        rk, Irn_k = RI_k[:, 0], RI_k[:, 1]
         v, w, dv, dw = c[0], c[1], c[2], c[3]
-        rk, nk, Tk, knk, ktk, tgt, ptgt, act, pact, Irn_k, IrT_k, a_k = row
-        ln_k, lt_k, lp_k = a_k[0], a_k[1:3], a_k[3]
+        knk, ktk, tgt, ptgt, act, pact = Sk[:, 0], Sk[:, 1:3], Sk[:, 3], Sk[:, 4], Sk[:, 5] > 0, Sk[:, 6] > 0
+        ln_k, lt_k, lp_k = a_k[:, 0], a_k[:, 1:3], a_k[:, 3]
         vc = v + cross(w, rk)
         lnew = jnp.where(act, jnp.maximum(ln_k + knk * (tgt - dot(vc, nk)), 0.0), 0.0)
-        d = lnew - ln_k
+        d = (lnew - ln_k)[:, None]
         v = v + minv * d * nk
         w = w + Irn_k * d
         vc = v + cross(w, rk)
-        lt_new = lt_k - ktk * dot(Tk, vc)
+        lt_new = lt_k - ktk * dot(Tk, vc[:, None, :])
         mag = safe_norm(lt_new)
         lim = mu * lnew
-        lt_new = jnp.where(mag > lim, lt_new * (lim / jnp.where(mag > 0, mag, 1.0)), lt_new)
+        lt_new = jnp.where((mag > lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
         dlt = lt_new - lt_k
-        v = v + minv * dot(dlt, Tk.T)
-        w = w + dot(dlt, IrT_k.T)
+        # a sum over the tangent axis: reverse mode broadcasts it (a sum of the two
+        # components transposed into padded copies, 4 kernels of the reverse point loop)
+        v = v + minv * jnp.sum(dlt[:, :, None] * Tk, axis=1)
+        w = w + jnp.sum(dlt[:, :, None] * IrT_k, axis=1)
         vc = dv + cross(dw, rk)                         # split impulse (position pass)
         lp = jnp.where(pact, jnp.maximum(lp_k + knk * (ptgt - dot(vc, nk)), 0.0), 0.0)
-        dp = lp - lp_k
+        dp = (lp - lp_k)[:, None]
         c = jnp.stack([v, w, dv + minv * dp * nk, dw + Irn_k * dp])
-        return c, jnp.concatenate([lnew[None], lt_new, lp[None]])
+        return c, jnp.concatenate([lnew[:, None], lt_new, lp[:, None]], -1)
 
     def sweep(carry, _):
         c, acc = carry
         c, acc = jax.lax.scan(jax.checkpoint(point, prevent_cse=False), c, rows + (acc,))
         return (c, acc), None
 
-    N = gap.shape[0]
-    c0 = jnp.stack([v, w, jnp.zeros(3, gap.dtype), jnp.zeros(3, gap.dtype)])
-    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, 4), gap.dtype)), None, length=iters)
+    N, B = gap.shape
+    z = jnp.zeros_like(v)
+    c0 = jnp.stack([v, w, z, z])
+    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, B, 4), gap.dtype)), None, length=iters)
     v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
@@ -237,9 +257,9 @@ class ImpulseContact(MaterialFields):
         dtype = P.dtype
         args = self.material.values(dtype)
         dt = jnp.asarray(dt, dtype)
-        solve = lambda *a: _solve_one(*a, self.iterations)
-        v, w, dv, dw = jax.vmap(solve, in_axes=(0,) * 8 + (None,) * 7)(
-            v, w, 1.0 / scene.mass, kin.inv_inertia, r, n, gap, mask, dt, *args)
+        pm = lambda x: jnp.swapaxes(x, 0, 1)            # point-major (N, B, ...)
+        v, w, dv, dw = _solve(v, w, 1.0 / scene.mass, kin.inv_inertia, pm(r), pm(n), pm(gap), pm(mask), dt,
+                              *args, self.iterations)
         I_w = kin.R @ scene.inertia @ jnp.swapaxes(kin.R, -1, -2)
         return v * scene.mass[:, None], mv(I_w, w), (dv, dw)
 
