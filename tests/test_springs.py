@@ -249,9 +249,11 @@ def test_zero_damping_is_not_traced():
         assert _eqns(lambda xx, vv: undamped.force(xx, vv, 0.0), x, z) < _eqns(lambda xx, vv: damped.force(xx, vv, 0.0), x, z)
         jaxpr = jax.make_jaxpr(lambda vv: undamped.force(x, vv, 0.0))(z)
         assert not any(jaxpr.jaxpr.invars[0] in e.invars for e in jaxpr.jaxpr.eqns)   # v unused
-        # same physics: the undamped force equals the damped one with v = 0
-        fu, fd = both(undamped, damped, x, z)
-        np.testing.assert_allclose(np.asarray(fu), np.asarray(fd), rtol=1e-12)
+        # same physics: the undamped force equals the damped one with v = 0 (stretched by
+        # 10%, where the forces are not zero; the two programs may round differently)
+        fu, fd = both(undamped, damped, 1.1 * x, z)
+        assert np.max(np.abs(np.asarray(fd))) > 0.05
+        np.testing.assert_allclose(np.asarray(fu), np.asarray(fd), rtol=1e-12, atol=1e-14)
     # a damping meant to be fitted from 0 can stay traced
     assert jp.Springs.create(pairs, positions=np.asarray(x), kd=0.0, damped=True).damped
 
