@@ -66,7 +66,7 @@ def _tdot(a, t, axis=-1):
     return jnp.sum(a * t, axis=axis)
 
 
-def spring_beta(d, dv, k, c, rest, *, axis: int = -1, reduce: bool = False):
+def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
     """The spring law's one scalar per spring, ``beta`` [N/m], with ``f_p = beta d``::
 
         beta = k (1 - r u) + c (dv . d) u^2,   u = 1/|d|  (0 at |d| = 0, so f = 0 there)
@@ -76,17 +76,11 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1, reduce: bool = False):
     formula: :func:`spring_law`'s value and tangent (through ``_law_terms``) and the
     batch-last ensemble's stencil (component-first arrays, ``axis=0``).
 
-    ``reduce`` (static): take the dot products over ``axis`` as reductions, which XLA CPU
-    runs faster in a forward-only program (the 32 x 32 cloth: 32 -> 26 ms per 1000 steps);
-    default: as three products (:func:`_dot3`), which fuse into the loops of the backward
-    (there reductions made the 32 x 32 cloth's value-and-grad 15% slower).
-
     Returns ``(beta, (l2, pos, u, ru, u2, wu2))``: the intermediates ``|d|^2``, ``|d| > 0``,
     ``u``, ``r u``, ``u^2`` and ``(dv . d) u^2`` (None when undamped), each of the springs'
     shape (``d`` without ``axis``).
     """
-    dot = (lambda a, b, ax: jnp.sum(a * b, axis=ax)) if reduce else _dot3
-    l2 = dot(d, d, axis)
+    l2 = _dot3(d, d, axis)
     pos = l2 > 0
     u = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l2, 1.0)), 0.0)
     ru = rest * u
@@ -94,7 +88,7 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1, reduce: bool = False):
     beta = k * (1.0 - ru)
     wu2 = None
     if c is not None:
-        wu2 = dot(dv, d, axis) * u2
+        wu2 = _dot3(dv, d, axis) * u2
         beta = beta + c * wu2
     return beta, (l2, pos, u, ru, u2, wu2)
 
@@ -168,21 +162,9 @@ def _law_tangent(axis, d, dv, ks, kd, rest, td, tdv, tks, tkd, trest):
     return f, df
 
 
-def _law_value(axis, d, dv, ks, kd, rest):
-    """The law's value ``f_p = beta d`` alone (the primal of the custom-JVP forms, run by
-    forward-only programs): :func:`_law_terms`'s beta, with the dot products as reductions
-    (``spring_beta(reduce=True)``) and the same guards (0 at l = 0, NaN once |d|^2
-    overflows)."""
-    rpos = rest > 0
-    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
-    beta, (l2, pos, *_) = spring_beta(d, dv, ks * kr, None if kd is None else kd * kr, rest, axis=axis, reduce=True)
-    beta = jnp.where(pos, jnp.where(l2 < jnp.inf, beta, jnp.nan), 0.0)
-    return jnp.expand_dims(beta, axis) * d
-
-
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_damped(axis, d, dv, ks, kd, rest):
-    return _law_value(axis, d, dv, ks, kd, rest)
+    return jnp.expand_dims(_law_terms(d, dv, ks, kd, rest, axis)[0], axis) * d
 
 
 def _law_damped_jvp(axis, primals, tangents):
@@ -194,7 +176,7 @@ _law_damped.defjvp(_law_damped_jvp, symbolic_zeros=True)
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_undamped(axis, d, ks, rest):
-    return _law_value(axis, d, None, ks, None, rest)
+    return jnp.expand_dims(_law_terms(d, None, ks, None, rest, axis)[0], axis) * d
 
 
 def _law_undamped_jvp(axis, primals, tangents):
