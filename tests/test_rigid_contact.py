@@ -195,3 +195,26 @@ def test_impulse_contact_bodies_are_solved_independently():
         for f in ("x", "q", "P", "L"):
             np.testing.assert_allclose(getattr(both, f)[i], getattr(alone[i], f)[0], rtol=1e-9, atol=1e-12)
     assert abs(float(both.x[0, 0]) - x[0][0]) > 0.1           # the box slid on the ground (friction acted)
+
+
+def test_impulse_contact_derivatives_match_central_differences():
+    # a spinning box thrown onto the ground (bounce, then sliding with friction), float64:
+    # reverse and forward mode through the batched sequential-impulse solve agree with
+    # each other and with a central difference (the contact sequence does not change
+    # within the difference's step)
+    contact = rb.ImpulseContact.create([rb.Plane.create()], restitution=0.3, friction=0.5)
+    scene = rb.RigidScene.create([rb.box((0.2, 0.4, 0.6), density=500.0)], effects=[rb.Gravity.create()],
+                                 contact=contact)
+
+    @jax.jit
+    def final_x(vy):
+        st = scene.initial_state(x=jnp.asarray([[0.0, 0.5, 0.0]]), v=jnp.stack([0.5 + 0 * vy, vy, 0 * vy])[None],
+                                 omega=jnp.asarray([[1.0, 2.0, 0.0]]))
+        return jaxpba.simulate(scene, st, 1e-3, 300).final.x[0, 0]
+
+    vy, h = -2.0, 1e-6
+    t, g = (float(a) for a in jax.jit(lambda a: (jax.jvp(final_x, (a,), (1.0,))[1], jax.grad(final_x)(a)))(vy))
+    fd = (float(final_x(vy + h)) - float(final_x(vy - h))) / (2 * h)
+    assert abs(g) > 1e-2                                   # the throw's speed moves where it slides to
+    np.testing.assert_allclose(t, g, rtol=1e-10)
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
