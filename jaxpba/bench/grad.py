@@ -31,6 +31,10 @@ from .cloth import plain_jax_rollout
 from .common import best_time, log, report, write_outputs
 
 DT = 1e-4
+#: ``--checkpoints`` names -> simulate's ``checkpoint`` values
+MODES = {"plain": False, "step": "step", "true": True, "segments": "segments"}
+#: checkpoint value -> its label in the summary's ``peak_ratio_*`` keys
+SUMMARY_LABEL = {False: "plain", "step": "step", True: "checkpoint", "segments": "segments"}
 
 
 def _segment(steps: int) -> int:
@@ -72,12 +76,11 @@ def main(argv):
     ap.add_argument("--no-baseline", action="store_true", help="skip the plain-JAX baseline")
     ap.add_argument("--out", default=None, help="also write <name>.json and <name>.md tables into this folder")
     a = ap.parse_args(argv)
-    names = {"plain": False, "step": "step", "true": True, "segments": "segments"}
     modes = []
     for m in a.checkpoints.split(","):
-        if m.strip().lower() not in names:
-            raise SystemExit(f"--checkpoints: unknown mode {m!r}; choose from {sorted(names)}")
-        modes.append(names[m.strip().lower()])
+        if m.strip().lower() not in MODES:
+            raise SystemExit(f"--checkpoints: unknown mode {m!r}; choose from {sorted(MODES)}")
+        modes.append(MODES[m.strip().lower()])
     scene = cloth(a.n, ks=50.0, kd=0.5, spacing=0.01, particle_mass=1.0)
     lat = scene.effects[0]
     from ..lattice import family_shape
@@ -126,7 +129,7 @@ def main(argv):
     for ck in modes:
         lo, hi = by.get((min(a.steps), ck)), by.get((max(a.steps), ck))
         if lo and hi and lo is not hi:
-            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{ {False: 'plain', 'step': 'step', True: 'checkpoint', 'segments': 'segments'}[ck]}"] = \
+            summary[f"peak_ratio_{max(a.steps)}_vs_{min(a.steps)}_{SUMMARY_LABEL[ck]}"] = \
                 hi["fwd_bwd_peak_mb"] / lo["fwd_bwd_peak_mb"]
     doc = report("grad", results, summary=summary,
                  goals={"ratio_fwd_bwd_vs_fwd": "<= 3", "peak_ratio_10000_vs_1000": "<= 4"})
