@@ -114,6 +114,7 @@ class Elastic(Effect):
 
     conservative = True
     label = "elastic"
+
     @property
     def eigen_filter(self) -> bool:
         """True where ``linearize``'s ``filter`` takes effect (static): projected
