@@ -162,9 +162,33 @@ def _law_tangent(axis, d, dv, ks, kd, rest, td, tdv, tks, tkd, trest):
     return f, df
 
 
+def _law_value(d, dv, ks, kd, rest, axis=-1):
+    """(...) ``beta`` of the law for its value only (the primal of :func:`spring_law`, what
+    a forward-only program runs); equal to ``_law_terms``'s for every ``|d|^2`` from the
+    smallest normal number up to overflow, but without its selects.
+
+    ``|d|^2`` is floored at the smallest normal number, so coincident endpoints give a
+    finite ``u`` and the force ``beta d = 0`` (the guarded form's 0), and it is made NaN
+    once it overflows (blow-ups are seen, as in ``_law_terms``), both inside the one
+    ``rsqrt``: the selects of the guarded form on ``u`` and ``beta`` cost a quarter of the
+    256 x 256 cloth's forward step on XLA CPU (measured 12-22, alternated in one process:
+    about 500 against 640 steps/s), whose stencil loops then lose their vectorisation.
+    Not for tangents: ``u^3`` of the floored length overflows (``_law_terms`` keeps its
+    exact zeros at l = 0)."""
+    rpos = rest > 0
+    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
+    l2 = _dot3(d, d, axis)
+    l2 = jnp.where(l2 < jnp.inf, jnp.maximum(l2, jnp.finfo(l2.dtype).tiny), jnp.nan)
+    u = jax.lax.rsqrt(l2)
+    beta = ks * kr * (1.0 - rest * u)
+    if kd is not None:
+        beta = beta + kd * kr * (_dot3(dv, d, axis) * (u * u))
+    return beta
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_damped(axis, d, dv, ks, kd, rest):
-    return jnp.expand_dims(_law_terms(d, dv, ks, kd, rest, axis)[0], axis) * d
+    return jnp.expand_dims(_law_value(d, dv, ks, kd, rest, axis), axis) * d
 
 
 def _law_damped_jvp(axis, primals, tangents):
@@ -176,7 +200,7 @@ _law_damped.defjvp(_law_damped_jvp, symbolic_zeros=True)
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_undamped(axis, d, ks, rest):
-    return jnp.expand_dims(_law_terms(d, None, ks, None, rest, axis)[0], axis) * d
+    return jnp.expand_dims(_law_value(d, None, ks, None, rest, axis), axis) * d
 
 
 def _law_undamped_jvp(axis, primals, tangents):

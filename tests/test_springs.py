@@ -89,6 +89,32 @@ def test_coincident_endpoints_finite_force_and_gradient():
     assert all(bool(jnp.all(jnp.isfinite(a))) for a in grads)
 
 
+def test_forward_only_law_equals_the_tangent_rules_value():
+    # a forward-only program runs the law's select-free primal (_law_value); under jvp the
+    # rule's guarded form gives the value: the two must agree to rounding,
+    # including the zero force of coincident endpoints and the NaN of an overflowing |d|^2
+    from jaxpba.springs import spring_law
+    x, v, i, j, ks, rest = _random_springs(3)
+    for dtype in (np.float32, np.float64):
+        d = np.concatenate([x[j] - x[i], np.zeros((1, 3)), np.full((1, 3), 1e30 if dtype == np.float32 else 1e200)])
+        dv = np.concatenate([v[j] - v[i], np.ones((2, 3))])
+        ks_ = np.concatenate([ks, [2.0, 2.0]])
+        r_ = np.concatenate([rest, [1.0, 1.0]])
+        r_[0] = 0.0                                            # one zero-length spring
+        args = [jnp.asarray(a, dtype) for a in (d, dv, ks_, r_)]
+        for kd in (None, 0.3):
+            kd_ = None if kd is None else jnp.asarray(kd, dtype)
+            law = jax.jit(lambda d, dv, ks, r: spring_law(d, dv, ks, kd_, r))
+            plain = np.asarray(law(*args))
+            primal, _ = jax.jvp(law, args, [jnp.ones_like(a) for a in args])
+            # equal up to rounding: XLA may round the two programs differently (1 - r u cancels)
+            eps = np.finfo(dtype).eps
+            np.testing.assert_allclose(plain, np.asarray(primal), rtol=8 * eps,
+                                       atol=64 * eps * np.nanmax(np.abs(plain)))
+            assert np.all(plain[-2] == 0.0) and np.all(np.isnan(plain[-1]))
+            assert np.all(np.isfinite(plain[:-1]))
+
+
 def test_projected_jacobian_equals_exact_when_stretched():
     # stretched springs, no damping: the projected linearisation is the exact Hessian
     x, v, i, j, ks, rest = _random_springs(1)
