@@ -66,23 +66,33 @@ def _tdot(a, t, axis=-1):
     return jnp.sum(a * t, axis=axis)
 
 
-def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
+def spring_beta(d, dv, k, c, rest, *, axis: int = -1, exact_zero: bool = True):
     """The spring law's one scalar per spring, ``beta`` [N/m], with ``f_p = beta d``::
 
-        beta = k (1 - r u) + c (dv . d) u^2,   u = 1/|d|  (0 at |d| = 0, so f = 0 there)
+        beta = k (1 - r u) + c (dv . d) u^2,   u = 1/|d|
 
     ``k, c`` are the per-length stiffness and damping of :func:`per_length` (``c`` None:
     undamped, no damping term traced). Every form of the law is built on this one
-    formula: :func:`spring_law`'s value and tangent (through ``_law_terms``) and the
-    batch-last ensemble's stencil (component-first arrays, ``axis=0``).
+    formula: :func:`spring_law`'s value (``_law_value``) and tangent (``_law_terms``) and
+    the batch-last ensemble's stencil (component-first arrays, ``axis=0``).
 
-    Returns ``(beta, (l2, pos, u, ru, u2, wu2))``: the intermediates ``|d|^2``, ``|d| > 0``,
-    ``u``, ``r u``, ``u^2`` and ``(dv . d) u^2`` (None when undamped), each of the springs'
-    shape (``d`` without ``axis``).
+    At l = 0 the force ``beta d`` is 0 either way; ``exact_zero`` (static) also makes
+    ``u`` and ``beta`` exactly 0 there (what derivatives need), by multiplies with the
+    mask ``m = (|d| > 0)``: without it ``u`` is 1 there. A ``|d|^2`` that overflows gives
+    NaN (:func:`_rsqrt_input`). No select follows the ``rsqrt``: one there costs XLA CPU
+    the vectorisation of the stencil loops that fuse the law (the 256 x 256 cloth's
+    forward step ran about 500 against 640 steps/s, alternated in one process, 12-22).
+
+    Returns ``(beta, (l2, m, u, ru, u2, wu2))``: the intermediates ``|d|^2``, the mask
+    (None without ``exact_zero``), ``u``, ``r u``, ``u^2`` and ``(dv . d) u^2`` (None when
+    undamped), each of the springs' shape (``d`` without ``axis``).
     """
     l2 = _dot3(d, d, axis)
-    pos = l2 > 0
-    u = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l2, 1.0)), 0.0)
+    u = jax.lax.rsqrt(_rsqrt_input(l2))
+    m = None
+    if exact_zero:
+        m = (l2 > 0).astype(l2.dtype)
+        u = u * m
     ru = rest * u
     u2 = u * u
     beta = k * (1.0 - ru)
@@ -90,7 +100,30 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
     if c is not None:
         wu2 = _dot3(dv, d, axis) * u2
         beta = beta + c * wu2
-    return beta, (l2, pos, u, ru, u2, wu2)
+    if m is not None:
+        beta = beta * m
+    return beta, (l2, m, u, ru, u2, wu2)
+
+
+def _rsqrt_input(l2):
+    """``|d|^2`` made safe for the law's one ``rsqrt``: 1 at l = 0 (a finite ``u`` with
+    finite derivatives), NaN once it overflows (so the force is NaN there, as the plain
+    ``d / l``, and blow-ups are seen), else itself."""
+    return jnp.where(l2 > 0, jnp.where(l2 < jnp.inf, l2, jnp.nan), 1.0)
+
+
+def _per_length(ks, kd, rest):
+    """(kr, k, c): ``1/r`` (1 at r = 0) and the per-length ``k = ks kr``, ``c = kd kr``."""
+    rpos = rest > 0
+    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
+    return kr, ks * kr, None if kd is None else kd * kr
+
+
+def _law_value(d, dv, ks, kd, rest, axis=-1):
+    """(...) ``beta`` of the law for its value only: the primal of :func:`spring_law`,
+    what a forward-only program runs (:func:`spring_beta` without ``exact_zero``)."""
+    _, k, c = _per_length(ks, kd, rest)
+    return spring_beta(d, dv, k, c, rest, axis=axis, exact_zero=False)[0]
 
 
 def _law_terms(d, dv, ks, kd, rest, axis=-1):
@@ -106,13 +139,10 @@ def _law_terms(d, dv, ks, kd, rest, axis=-1):
     all 0 at l = 0 (the law's zero force there). Returns (beta, A, B, b_ks, b_kd, b_r)
     (B, b_kd None when kd is None), each of the springs' shape (``d`` without ``axis``).
     """
-    rpos = rest > 0
-    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
-    k = ks * kr
-    c = None if kd is None else kd * kr
-    beta, (l2, pos, u, ru, u2, wu2) = spring_beta(d, dv, k, c, rest, axis=axis)
+    kr, k, c = _per_length(ks, kd, rest)
+    beta, (l2, m, u, ru, u2, wu2) = spring_beta(d, dv, k, c, rest, axis=axis)
     A = k * ru * u2
-    bks = jnp.where(pos, kr * (1.0 - ru), 0.0)
+    bks = kr * (1.0 - ru) * m        # 0 at l = 0 (u = 0 there: A, B, b_kd too)
     B = bkd = None
     kw = k
     if kd is not None:
@@ -120,10 +150,8 @@ def _law_terms(d, dv, ks, kd, rest, axis=-1):
         B = c * u2
         bkd = kr * wu2
         kw = k + c * wu2
-    br = jnp.where(rpos, -kw * kr, -k * u)
-    # 0 at l = 0; NaN once |d|^2 overflows (as the plain law's d / l), so blow-ups are seen
-    beta = jnp.where(pos, jnp.where(l2 < jnp.inf, beta, jnp.nan), 0.0)
-    return beta, A, B, bks, bkd, jnp.where(pos, br, 0.0)
+    br = jnp.where(rest > 0, -kw * kr, -k * u) * m
+    return beta, A, B, bks, bkd, br
 
 
 def _is_zero_tangent(t):
@@ -160,30 +188,6 @@ def _law_tangent(axis, d, dv, ks, kd, rest, td, tdv, tks, tkd, trest):
     if df is None:
         df = jnp.zeros_like(f)
     return f, df
-
-
-def _law_value(d, dv, ks, kd, rest, axis=-1):
-    """(...) ``beta`` of the law for its value only (the primal of :func:`spring_law`, what
-    a forward-only program runs); equal to ``_law_terms``'s for every ``|d|^2`` from the
-    smallest normal number up to overflow, but without its selects.
-
-    ``|d|^2`` is floored at the smallest normal number, so coincident endpoints give a
-    finite ``u`` and the force ``beta d = 0`` (the guarded form's 0), and it is made NaN
-    once it overflows (blow-ups are seen, as in ``_law_terms``), both inside the one
-    ``rsqrt``: the selects of the guarded form on ``u`` and ``beta`` cost a quarter of the
-    256 x 256 cloth's forward step on XLA CPU (measured 12-22, alternated in one process:
-    about 500 against 640 steps/s), whose stencil loops then lose their vectorisation.
-    Not for tangents: ``u^3`` of the floored length overflows (``_law_terms`` keeps its
-    exact zeros at l = 0)."""
-    rpos = rest > 0
-    kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
-    l2 = _dot3(d, d, axis)
-    l2 = jnp.where(l2 < jnp.inf, jnp.maximum(l2, jnp.finfo(l2.dtype).tiny), jnp.nan)
-    u = jax.lax.rsqrt(l2)
-    beta = ks * kr * (1.0 - rest * u)
-    if kd is not None:
-        beta = beta + kd * kr * (_dot3(dv, d, axis) * (u * u))
-    return beta
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
