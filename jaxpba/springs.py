@@ -11,8 +11,9 @@ which for r > 0 is the course's strain-normalised spring ``ks (l/r - 1) + kd (dv
 with ``ks`` in N (force per unit strain) and ``kd`` in N s. A zero-length spring (r = 0)
 uses ``k = ks`` [N/m] and ``c = kd`` [N s/m] directly: ``f_p = ks d + kd (dv.n) n``.
 Its potential energy is ``E = k (l - r)^2 / 2`` [J], and ``-grad E`` equals the elastic
-part of ``f`` (tested). At coincident endpoints (l = 0) the direction is taken as 0, so
-forces and gradients stay finite.
+part of ``f`` (tested). Coincident endpoints (l = 0, no direction) are evaluated as if
+the spring were at its rest length, so the force there is 0 and forces and gradients stay
+finite (:func:`spring_beta`).
 """
 from __future__ import annotations
 
@@ -66,7 +67,7 @@ def _tdot(a, t, axis=-1):
     return jnp.sum(a * t, axis=axis)
 
 
-def spring_beta(d, dv, k, c, rest, *, axis: int = -1, exact_zero: bool = True):
+def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
     """The spring law's one scalar per spring, ``beta`` [N/m], with ``f_p = beta d``::
 
         beta = k (1 - r u) + c (dv . d) u^2,   u = 1/|d|
@@ -76,23 +77,21 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1, exact_zero: bool = True):
     formula: :func:`spring_law`'s value (``_law_value``) and tangent (``_law_terms``) and
     the batch-last ensemble's stencil (component-first arrays, ``axis=0``).
 
-    At l = 0 the force ``beta d`` is 0 either way; ``exact_zero`` (static) also makes
-    ``u`` and ``beta`` exactly 0 there (what derivatives need), by multiplies with the
-    mask ``m = (|d| > 0)``: without it ``u`` is 1 there. A ``|d|^2`` that overflows gives
-    NaN (:func:`_rsqrt_input`). No select follows the ``rsqrt``: one there costs XLA CPU
-    the vectorisation of the stencil loops that fuse the law (the 256 x 256 cloth's
-    forward step ran about 500 against 640 steps/s, alternated in one process, 12-22).
+    Coincident endpoints (l = 0, no direction) are evaluated as if the spring were at
+    rest, ``u = 1/r`` (1 at r = 0): the force ``beta d`` is 0 and ``beta`` is 0 up to
+    rounding, so the tangent there is too (for r > 0; a zero-length spring keeps its
+    linear law's ``k dd``). A ``|d|^2`` that overflows gives NaN (:func:`_rsqrt_input`).
+    No select follows the ``rsqrt``: on XLA CPU one there (or a multiply by a mask, which
+    XLA rewrites into one) costs the vectorisation of the stencil loops that fuse the law
+    (the 256 x 256 cloth's forward step ran about 500 against 640 steps/s, the 32 x 32
+    cloth's value-and-grad 10% slower; alternated, 12-22).
 
-    Returns ``(beta, (l2, m, u, ru, u2, wu2))``: the intermediates ``|d|^2``, the mask
-    (None without ``exact_zero``), ``u``, ``r u``, ``u^2`` and ``(dv . d) u^2`` (None when
-    undamped), each of the springs' shape (``d`` without ``axis``).
+    Returns ``(beta, (l2, u, ru, u2, wu2))``: the intermediates ``|d|^2``, ``u``, ``r u``,
+    ``u^2`` and ``(dv . d) u^2`` (None when undamped), each of the springs' shape (``d``
+    without ``axis``).
     """
     l2 = _dot3(d, d, axis)
-    u = jax.lax.rsqrt(_rsqrt_input(l2))
-    m = None
-    if exact_zero:
-        m = (l2 > 0).astype(l2.dtype)
-        u = u * m
+    u = jax.lax.rsqrt(_rsqrt_input(l2, rest))
     ru = rest * u
     u2 = u * u
     beta = k * (1.0 - ru)
@@ -100,16 +99,15 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1, exact_zero: bool = True):
     if c is not None:
         wu2 = _dot3(dv, d, axis) * u2
         beta = beta + c * wu2
-    if m is not None:
-        beta = beta * m
-    return beta, (l2, m, u, ru, u2, wu2)
+    return beta, (l2, u, ru, u2, wu2)
 
 
-def _rsqrt_input(l2):
-    """``|d|^2`` made safe for the law's one ``rsqrt``: 1 at l = 0 (a finite ``u`` with
-    finite derivatives), NaN once it overflows (so the force is NaN there, as the plain
+def _rsqrt_input(l2, rest):
+    """``|d|^2`` as the law's one ``rsqrt`` takes it: ``r^2`` at l = 0 (1 at r = 0; see
+    :func:`spring_beta`), NaN once it overflows (so the force is NaN there, as the plain
     ``d / l``, and blow-ups are seen), else itself."""
-    return jnp.where(l2 > 0, jnp.where(l2 < jnp.inf, l2, jnp.nan), 1.0)
+    at_rest = jnp.where(rest > 0, rest * rest, 1.0)
+    return jnp.where(l2 > 0, jnp.where(l2 < jnp.inf, l2, jnp.nan), at_rest)
 
 
 def _per_length(ks, kd, rest):
@@ -120,29 +118,30 @@ def _per_length(ks, kd, rest):
 
 
 def _law_value(d, dv, ks, kd, rest, axis=-1):
-    """(...) ``beta`` of the law for its value only: the primal of :func:`spring_law`,
-    what a forward-only program runs (:func:`spring_beta` without ``exact_zero``)."""
+    """(...) ``beta`` of the law for its value only: the primal of :func:`spring_law`
+    (what a forward-only program runs), ``_law_terms``'s without the tangent's terms."""
     _, k, c = _per_length(ks, kd, rest)
-    return spring_beta(d, dv, k, c, rest, axis=axis, exact_zero=False)[0]
+    return spring_beta(d, dv, k, c, rest, axis=axis)[0]
 
 
 def _law_terms(d, dv, ks, kd, rest, axis=-1):
     """Per-spring scalars of the law written as ``f_p = beta d``.
 
-    With ``w = dv . d``, ``(k, c) = per_length(ks, kd, rest)`` and ``u = 1/l`` (0 at l = 0)::
+    With ``w = dv . d``, ``(k, c) = per_length(ks, kd, rest)`` and ``u = 1/l``::
 
         beta = k (1 - r u) + c w u^2                     [N/m]
         dbeta = A (d . dd) + B (dv . dd + d . ddv) + b_ks dks + b_kd dkd + b_r dr
         A = k r u^3 - 2 c w u^4,  B = c u^2,  b_ks = kr (1 - r u),  b_kd = kr w u^2,
         b_r = -(k + c w u^2) / r  (r > 0; -k u at r = 0),  kr = 1/r (1 at r = 0)
 
-    all 0 at l = 0 (the law's zero force there). Returns (beta, A, B, b_ks, b_kd, b_r)
+    at l = 0 evaluated at ``u = 1/r`` (:func:`spring_beta`), where they multiply zeros
+    (``d``, ``d . dd``) but ``beta`` (0 up to rounding). Returns (beta, A, B, b_ks, b_kd, b_r)
     (B, b_kd None when kd is None), each of the springs' shape (``d`` without ``axis``).
     """
     kr, k, c = _per_length(ks, kd, rest)
-    beta, (l2, m, u, ru, u2, wu2) = spring_beta(d, dv, k, c, rest, axis=axis)
+    beta, (l2, u, ru, u2, wu2) = spring_beta(d, dv, k, c, rest, axis=axis)
     A = k * ru * u2
-    bks = kr * (1.0 - ru) * m        # 0 at l = 0 (u = 0 there: A, B, b_kd too)
+    bks = kr * (1.0 - ru)
     B = bkd = None
     kw = k
     if kd is not None:
@@ -150,7 +149,7 @@ def _law_terms(d, dv, ks, kd, rest, axis=-1):
         B = c * u2
         bkd = kr * wu2
         kw = k + c * wu2
-    br = jnp.where(rest > 0, -kw * kr, -k * u) * m
+    br = jnp.where(rest > 0, -kw * kr, -k * u)
     return beta, A, B, bks, bkd, br
 
 
@@ -236,8 +235,9 @@ def spring_law(d, dv, ks, kd, rest, *, axis: int = -1):
     exact Jacobian ``df = beta dd + dbeta d`` (see ``_law_terms``). JAX transposes it for
     reverse mode, where it costs one 3-vector dot per spring instead of the several
     selects and reductions of the plain formula's autodiff; forward mode and higher
-    derivatives keep working (the rule is itself differentiable). At l = 0 the force and
-    all derivatives are 0; NaN once ``|d|^2`` overflows, so blow-ups are seen.
+    derivatives keep working (the rule is itself differentiable). At l = 0 the force is 0,
+    its first derivatives 0 up to rounding (r > 0) and higher ones finite; NaN once
+    ``|d|^2`` overflows, so blow-ups are seen.
     """
     axis = axis % d.ndim
     ks, rest = jnp.asarray(ks, d.dtype), jnp.asarray(rest, d.dtype)

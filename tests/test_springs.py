@@ -354,14 +354,17 @@ def test_fused_spring_law_derivatives(damped):
     np.testing.assert_allclose(np.asarray(jn), np.asarray(jo), rtol=1e-10, atol=1e-12)
     # finite differences away from the degenerate spring (the force jumps at l = 0)
     np.testing.assert_allclose(np.asarray(jn)[:-1], np.asarray(fd)[:-1], rtol=1e-6, atol=1e-7)
-    np.testing.assert_array_equal(np.asarray(jn)[-1], 0.0)
+    # at l = 0 the law is evaluated at rest (u = 1/r): its tangent is 0 up to rounding
+    assert np.max(np.abs(np.asarray(jn)[-1])) <= 1e-14 * float(np.max(np.abs(np.asarray(p[2]))))
     for a, b in zip(vn, vo):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
     # vjp and jvp are each other's transposes: <cot, J t> = <J^T cot, t>
     np.testing.assert_allclose(float(jnp.sum(cot * jn)), sum(float(jnp.sum(a * b)) for a, b in zip(vn, t)),
                                rtol=1e-10)
+    # second order away from l = 0 (there both are finite conventions: 0 for the plain
+    # formula's safe norm, the at-rest evaluation's value for the rule)
     for a, b in zip(hn, ho):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(a)[:-1], np.asarray(b)[:-1], rtol=1e-8, atol=1e-10)
 
 
 def test_fused_spring_law_scalar_parameters():
