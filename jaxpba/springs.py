@@ -74,8 +74,8 @@ def spring_beta(d, dv, k, c, rest, *, axis: int = -1):
 
     ``k, c`` are the per-length stiffness and damping of :func:`per_length` (``c`` None:
     undamped, no damping term traced). Every form of the law is built on this one
-    formula: :func:`spring_law`'s value (``_law_value``) and tangent (``_law_terms``) and
-    the batch-last ensemble's stencil (component-first arrays, ``axis=0``).
+    formula: :func:`spring_law`'s value and tangent (through ``_law_terms``) and the
+    batch-last ensemble's stencil (component-first arrays, ``axis=0``).
 
     Coincident endpoints (l = 0, no direction) are evaluated as if the spring were at
     rest, ``u = 1/r`` (1 at r = 0): the force ``beta d`` is 0 and ``beta`` is 0 up to
@@ -115,13 +115,6 @@ def _per_length(ks, kd, rest):
     rpos = rest > 0
     kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
     return kr, ks * kr, None if kd is None else kd * kr
-
-
-def _law_value(d, dv, ks, kd, rest, axis=-1):
-    """(...) ``beta`` of the law for its value only: the primal of :func:`spring_law`
-    (what a forward-only program runs), ``_law_terms``'s without the tangent's terms."""
-    _, k, c = _per_length(ks, kd, rest)
-    return spring_beta(d, dv, k, c, rest, axis=axis)[0]
 
 
 def _law_terms(d, dv, ks, kd, rest, axis=-1):
@@ -191,7 +184,7 @@ def _law_tangent(axis, d, dv, ks, kd, rest, td, tdv, tks, tkd, trest):
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_damped(axis, d, dv, ks, kd, rest):
-    return jnp.expand_dims(_law_value(d, dv, ks, kd, rest, axis), axis) * d
+    return jnp.expand_dims(_law_terms(d, dv, ks, kd, rest, axis)[0], axis) * d
 
 
 def _law_damped_jvp(axis, primals, tangents):
@@ -203,7 +196,7 @@ _law_damped.defjvp(_law_damped_jvp, symbolic_zeros=True)
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _law_undamped(axis, d, ks, rest):
-    return jnp.expand_dims(_law_value(d, None, ks, None, rest, axis), axis) * d
+    return jnp.expand_dims(_law_terms(d, None, ks, None, rest, axis)[0], axis) * d
 
 
 def _law_undamped_jvp(axis, primals, tangents):

@@ -90,9 +90,9 @@ def test_coincident_endpoints_finite_force_and_gradient():
 
 
 def test_forward_only_law_equals_the_tangent_rules_value():
-    # a forward-only program runs the law's select-free primal (_law_value); under jvp the
-    # rule's guarded form gives the value: the two must agree to rounding,
-    # including the zero force of coincident endpoints and the NaN of an overflowing |d|^2
+    # a forward-only program runs the law's primal, under jvp its rule gives the value: the
+    # two must agree to rounding (one spring has rest length 0), including the zero force
+    # of coincident endpoints and the NaN of an overflowing |d|^2 (blow-ups are seen)
     from jaxpba.springs import spring_law
     x, v, i, j, ks, rest = _random_springs(3)
     for dtype in (np.float32, np.float64):
