@@ -71,8 +71,11 @@ def enable_fast_compile() -> str:
     They compile the same fused kernels with less work: on the 2-core CPU this project
     targets, the first value-and-grad of a 32 x 32 cloth rollout took 3.1-3.3 s of CPU
     instead of 4.1-4.6 s, the rigid throw's value-and-grad compile 6.4 s instead of
-    11.0 s, with the same run time afterwards (``python -m jaxpba.bench compile`` records
-    the XLA flags it ran under). XLA reads its flags once, when JAX first starts its CPU
+    11.0 s (``python -m jaxpba.bench compile`` records the XLA flags it ran under). The
+    code they generate is not always as fast: the rigid throw's value-and-grad runs as
+    fast, but the cloth's forward ran 20-35% slower (2026-12-22, alternated: 256 x 256
+    494-611 against 753-774 steps/s, 32 x 32 28.7-30.7k against 36.4-36.9k). So it is
+    for a quick first result, not for long runs. XLA reads its flags once, when JAX first starts its CPU
     backend, so call this before anything runs on JAX (after ``import jaxpba`` is fine);
     setting ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` before starting Python does
     the same. Raises ``RuntimeError`` when called too late (it would silently do
