@@ -75,11 +75,12 @@ def enable_fast_compile() -> str:
     code they generate is not always as fast: the rigid throw's value-and-grad runs as
     fast, but the cloth's forward ran 20-35% slower (2026-12-22, alternated: 256 x 256
     494-611 against 753-774 steps/s, 32 x 32 28.7-30.7k against 36.4-36.9k). So it is
-    for a quick first result, not for long runs. XLA reads its flags once, when JAX first starts its CPU
-    backend, so call this before anything runs on JAX (after ``import jaxpba`` is fine);
-    setting ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` before starting Python does
-    the same. Raises ``RuntimeError`` when called too late (it would silently do
-    nothing). Returns the ``XLA_FLAGS`` in force. CPU only; other backends ignore it.
+    for a quick first result, not for long runs. XLA reads its flags once, when JAX first
+    starts its CPU backend, so call this before anything runs on JAX (after ``import
+    jaxpba`` is fine); setting ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` before
+    starting Python does the same. Raises ``RuntimeError`` when called too late (it would
+    silently do nothing). Returns the ``XLA_FLAGS`` in force. CPU only; other backends
+    ignore it.
     """
     import os
 

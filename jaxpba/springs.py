@@ -46,10 +46,7 @@ def per_length(ks, kd, rest):
     """(k, c): stiffness [N/m] and damping [N s/m] per unit length of the spring law:
     ``ks / r`` and ``kd / r`` for r > 0, ``ks`` and ``kd`` for zero-length springs
     (``c`` is None when ``kd`` is None)."""
-    pos = rest > 0
-    r = jnp.where(pos, rest, 1.0)
-    k = jnp.where(pos, ks / r, ks)
-    return k, (None if kd is None else jnp.where(pos, kd / r, kd))
+    return _per_length(ks, kd, rest)[1:]
 
 
 def _dot3(a, b, axis=-1):
@@ -111,7 +108,8 @@ def _rsqrt_input(l2, rest):
 
 
 def _per_length(ks, kd, rest):
-    """(kr, k, c): ``1/r`` (1 at r = 0) and the per-length ``k = ks kr``, ``c = kd kr``."""
+    """(kr, k, c): ``1/r`` (1 at r = 0) and :func:`per_length`'s ``k = ks kr``, ``c = kd kr``
+    (the law's value and tangent use ``kr`` too)."""
     rpos = rest > 0
     kr = jnp.where(rpos, 1.0 / jnp.where(rpos, rest, 1.0), 1.0)
     return kr, ks * kr, None if kd is None else kd * kr
