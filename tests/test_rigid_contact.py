@@ -218,3 +218,64 @@ def test_impulse_contact_derivatives_match_central_differences():
     assert abs(g) > 1e-2                                   # the throw's speed moves where it slides to
     np.testing.assert_allclose(t, g, rtol=1e-10)
     np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+@pytest.mark.parametrize("model", ["impulse", "body"])
+def test_impulse_contact_in_reach_but_not_touching_keeps_free_flight_derivatives(model):
+    # a box falling straight down, its bottom 5 mm above the ground (inside BodyContact's
+    # 1 cm speculative margin), falls 2 mm in 20 steps: no impulse acts, so the horizontal
+    # derivatives of where it ends up are those of free flight (t and 3 t). The clamped
+    # friction of a point with no normal impulse and exactly zero tangential velocity
+    # used to have a spurious derivative that cancelled them (both models gave ~0 / 0.014)
+    bodies = [rb.box((0.2, 0.4, 0.6), density=500.0)]
+    contact = (rb.ImpulseContact.create((rb.Plane.create(),), friction=0.5) if model == "impulse"
+               else rb.BodyContact.create(bodies, friction=0.5))
+    scene = rb.RigidScene.create(bodies, effects=[rb.Gravity.create()], contact=contact)
+
+    def end(v0):
+        st = scene.initial_state(x=jnp.asarray([[0.0, 0.205, 0.0]]), v=v0[None])
+        fin = jaxpba.simulate(scene, st, 1e-3, 20, save_every=20).final
+        return fin.x[0, 0] + 3.0 * fin.x[0, 2], fin.x[0, 1]
+
+    v0 = jnp.zeros(3)
+    if model == "impulse":
+        g, jf = jax.jit(lambda a: (jax.grad(lambda b: end(b)[0])(a), jax.jacfwd(lambda b: end(b)[0])(a)))(v0)
+        np.testing.assert_allclose(g, [0.02, 0.0, 0.06], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(jf, g, rtol=1e-12, atol=1e-15)
+    else:       # forward mode only: BodyContact's reverse mode takes ~25 s to compile
+        t = jax.jit(lambda a: jax.jvp(lambda b: end(b)[0], (a,), (jnp.asarray([1.0, 0.0, 1.0]),))[1])(v0)
+        np.testing.assert_allclose(t, 0.02 + 0.06, rtol=1e-12)
+    np.testing.assert_allclose(end(v0)[1], 0.205 - 0.5 * 9.81 * 0.02 * 0.021, rtol=1e-3)   # still falling freely
+
+
+def test_impulse_sweeps_are_skipped_only_when_no_point_can_touch():
+    # _solve skips its Gauss-Seidel sweeps (a lax.cond) while no point can touch within
+    # the step. Near that boundary (gaps of -2..5 mm, approach speeds around gap / dt,
+    # separating and penetrating points), a body solved alone must get exactly what it
+    # gets beside a second body sunk into the ground (whose presence always runs the
+    # sweeps; bodies do not interact in this model)
+    from jaxpba.rigid.contact import _solve
+    mat = rb.ImpulseContact.create((rb.Plane.create(),), restitution=0.3, friction=0.5).material
+    args = mat.values(jnp.float64)
+    solve = jax.jit(_solve, static_argnums=15)
+    rng = np.random.default_rng(3)
+    N, dt = 4, 1e-3
+    n = np.tile([0.0, 1.0, 0.0], (N, 1))
+    touched = 0
+    for trial in range(40):
+        v = rng.normal(size=3) * [0.3, 3.0, 0.3]
+        w = rng.normal(size=3)
+        r = rng.normal(size=(N, 3)) * 0.2
+        gap = rng.uniform(-2e-3, 5e-3, size=N)
+        A = rng.normal(size=(3, 3))
+        Iinv = A @ A.T + np.eye(3)
+        one = (v[None], w[None], np.array([0.5]), Iinv[None], r[:, None], n[:, None], gap[:, None], np.ones((N, 1)))
+        two = (np.stack([v, np.zeros(3)]), np.stack([w, np.zeros(3)]), np.array([0.5, 1.0]),
+               np.stack([Iinv, np.eye(3)]), np.stack([r, r], 1), np.stack([n, n], 1),
+               np.stack([gap, np.full(N, -0.05)], 1), np.ones((N, 2)))
+        alone = solve(*one, dt, *args, 20)
+        beside = solve(*two, dt, *args, 20)
+        for a, b in zip(alone, beside):
+            np.testing.assert_allclose(a[0], b[0], rtol=1e-13, atol=1e-15)
+        touched += bool(np.any(np.asarray(alone[0][0]) != v) or np.any(np.asarray(alone[2]) != 0))
+    assert 5 <= touched <= 35                              # both sides of the boundary were tried

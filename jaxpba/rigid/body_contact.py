@@ -367,7 +367,7 @@ def _pgs(ct: Contacts, v, w, minv, Iinv, target, mu, iterations: int, friction: 
                     m2 = lt2[0] * lt2[0] + lt2[1] * lt2[1]
                     lim = mu * ln2
                     mag = jnp.sqrt(jnp.where(m2 > 0, m2, 1.0))
-                    lt2 = jnp.where((m2 > lim * lim)[None, :], lt2 * (lim / mag)[None, :], lt2)
+                    lt2 = jnp.where((m2 >= lim * lim)[None, :], lt2 * (lim / mag)[None, :], lt2)
                     d = lt2 - lt
                     J = J + d[:1] * t1 + d[1:] * t2
                 else:
@@ -395,7 +395,7 @@ def _pgs(ct: Contacts, v, w, minv, Iinv, target, mu, iterations: int, friction: 
             lt = jnp.stack([_dot3(warm, t1), _dot3(warm, t2)]) * vf[None, :]
             m2 = lt[0] * lt[0] + lt[1] * lt[1]
             lim = mu * ln
-            lt = jnp.where((m2 > lim * lim)[None, :], lt * (lim / jnp.sqrt(jnp.where(m2 > 0, m2, 1.0)))[None, :], lt)
+            lt = jnp.where((m2 >= lim * lim)[None, :], lt * (lim / jnp.sqrt(jnp.where(m2 > 0, m2, 1.0)))[None, :], lt)
             J0 = J0 + lt[:1] * t1 + lt[1:] * t2
         v, w = apply(v, w, J0)
     v, w, ln, lt = jax.lax.fori_loop(0, int(iterations), body, (v, w, chunks(ln), chunks(lt)))

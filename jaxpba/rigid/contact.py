@@ -133,6 +133,16 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     The point update is checkpointed and its carry packed (v, w, dv, dw as one (4, B, 3)
     array): reverse mode then stacks one residual per point, not one per intermediate
     (each stacked residual was a kernel of its own).
+
+    The sweeps are skipped (a ``lax.cond``) while no point can touch within the step:
+    every active point has ``target - v_n < 0`` at the pre-solve velocities (its first
+    normal impulse max(k (target - v_n), 0) is 0) and no split impulse. Then every
+    impulse of every sweep is zero (friction is clamped to mu * 0), so the skip returns
+    what the sweeps would, and its derivative is the true one, zero (the sweeps' clamped
+    friction has a spurious derivative where the tangential velocity is exactly 0). A
+    body in flight pays for no sweeps, forward or backward: the rigid throw's
+    value-and-grad ran 0.5 s -> 14 ms a call for 13 more kernels. Under ``vmap`` the
+    predicate is batched and both branches run, as before.
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) frame (normal, tangents)
@@ -169,7 +179,7 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
         lt_new = lt_k - ktk * dot(Tk, vc[:, None, :])
         mag = safe_norm(lt_new)
         lim = mu * lnew
-        lt_new = jnp.where((mag > lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
+        lt_new = jnp.where((mag >= lim)[:, None], lt_new * (lim / jnp.where(mag > 0, mag, 1.0))[:, None], lt_new)
         dlt = lt_new - lt_k
         # a sum over the tangent axis: reverse mode broadcasts it (a sum of the two
         # components transposed into padded copies, 4 kernels of the reverse point loop)
@@ -189,7 +199,11 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     N, B = gap.shape
     z = jnp.zeros_like(v)
     c0 = jnp.stack([v, w, z, z])
-    (c, _), _ = jax.lax.scan(sweep, (c0, jnp.zeros((N, B, 4), gap.dtype)), None, length=iters)
+    # no point can touch within the step (none needs a normal or split impulse at the
+    # pre-solve velocities): the sweeps would return c0, so skip them
+    free = jnp.all((active <= 0) | ((target - vn0 < 0) & (push_active <= 0)))
+    sweeps = lambda c0: jax.lax.scan(sweep, (c0, jnp.zeros((N, B, 4), gap.dtype)), None, length=iters)[0][0]
+    c = jax.lax.cond(free, lambda c0: c0, sweeps, c0)
     v, w, dv, dw = c[0], c[1], c[2], c[3]
     return v, w, dv, dw
 
