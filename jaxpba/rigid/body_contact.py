@@ -367,6 +367,8 @@ def _pgs(ct: Contacts, v, w, minv, Iinv, target, mu, iterations: int, friction: 
                     m2 = lt2[0] * lt2[0] + lt2[1] * lt2[1]
                     lim = mu * ln2
                     mag = jnp.sqrt(jnp.where(m2 > 0, m2, 1.0))
+                    # >=: at lim = |lt| = 0 the scaled branch has the true derivative, 0
+                    # (see jaxpba.rigid.contact._solve)
                     lt2 = jnp.where((m2 >= lim * lim)[None, :], lt2 * (lim / mag)[None, :], lt2)
                     d = lt2 - lt
                     J = J + d[:1] * t1 + d[1:] * t2

@@ -138,11 +138,16 @@ def _solve(v, w, minv, Iinv, r, n, gap, mask, dt, e, mu, vthr, beta, vmax, slop,
     every active point has ``target - v_n < 0`` at the pre-solve velocities (its first
     normal impulse max(k (target - v_n), 0) is 0) and no split impulse. Then every
     impulse of every sweep is zero (friction is clamped to mu * 0), so the skip returns
-    what the sweeps would, and its derivative is the true one, zero (the sweeps' clamped
-    friction has a spurious derivative where the tangential velocity is exactly 0). A
-    body in flight pays for no sweeps, forward or backward: the rigid throw's
-    value-and-grad ran 0.5 s -> 14 ms a call for 13 more kernels. Under ``vmap`` the
+    what the sweeps would, with the same (zero) derivative. A body in flight pays for no
+    sweeps, forward or backward: the rigid throw's forward ran 78 -> 2.7 ms and its
+    value-and-grad 480 -> 19 ms a call, for 13 more kernels. Under ``vmap`` the
     predicate is batched and both branches run, as before.
+
+    The friction clamp is ``|lt| >= mu ln``: where both are 0 (no normal impulse, zero
+    tangential velocity, e.g. a body falling straight down within reach) the scaled
+    branch gives the true derivative, 0; the unscaled one (``>``) had a spurious
+    derivative that cancelled every tangential velocity perturbation (a box in flight
+    above the ground had d x / d v0_x ~ 0 instead of t).
     """
     t1, t2 = _tangents(n)
     D = jnp.stack([n, t1, t2], -2)                       # (N, B, 3, 3) frame (normal, tangents)
