@@ -154,6 +154,15 @@ def segment_frames(steps: int, save_every: int) -> int:
     return int(min(max(round(target), 1), n_frames))
 
 
+#: ``jax.ad_checkpoint.checkpoint_name`` of intermediates a step may mark as its own
+#: linearisation (value and small Jacobian of a loop-heavy kernel, e.g. the rigid
+#: rotation of :func:`jaxpba.rigid.vec3.forward_jacobian`). With two-level checkpointing
+#: (``checkpoint=True``, ``"frame"``, ``"segments"``) the outer recompute saves them, one
+#: frame or segment at a time, so the backward step does not run the kernel again.
+LINEARISED = "jaxpba_linearised"
+_SAVE_LINEARISED = jax.checkpoint_policies.save_only_these_names(LINEARISED)
+
+
 def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callable, *,
                 checkpoint=False, unroll: int = 1):
     """The scan driver behind :func:`simulate` (and the ensemble's batch-last path).
@@ -166,8 +175,10 @@ def scan_frames(one: Callable, carry, steps: int, save_every: int, emit: Callabl
     if checkpoint not in CHECKPOINT_MODES:
         raise ValueError(f"checkpoint: expected False, True, 'step', 'frame' or 'segments', got {checkpoint!r}")
     body = (lambda c, _: (one(c), None))
-    if checkpoint:
+    if checkpoint == "step":
         body = jax.checkpoint(body, prevent_cse=False)
+    elif checkpoint:            # two levels: the outer recompute also saves the steps' linearisations
+        body = jax.checkpoint(body, prevent_cse=False, policy=_SAVE_LINEARISED)
 
     def run(c, n):
         if n == 0:
@@ -255,7 +266,10 @@ def simulate(scene, state, dt, steps: int, *, integrator=None, save_every: int =
         ``"segments"``: the same two-level rematerialisation over segments of about
         sqrt(steps) steps whatever ``save_every`` is (frames are still saved every
         ``save_every`` steps): memory ~ 2 sqrt(steps) states plus the saved frames, and
-        on explicit stencil steps the cheapest backward (see ``bench grad``).
+        on explicit stencil steps the cheapest backward (see ``bench grad``). With two
+        levels (True, ``"frame"``, ``"segments"``) what a step marks as
+        :data:`LINEARISED` (the rigid rotation's small Jacobian) is kept from the outer
+        recompute, not computed a third time.
       check: track the first step with a non-finite state; raises
         :class:`NonFiniteError` when called outside ``jit``, else sets
         ``first_nonfinite`` (call :meth:`Trajectory.raise_if_nonfinite`). Scenes may

@@ -80,3 +80,26 @@ def test_vec3_helpers_match_jnp():
                    argnums=(0, 1, 2))(A, a, b)
     for u, v in zip(ours, ref):
         np.testing.assert_allclose(u, v, rtol=1e-13, atol=1e-14)
+
+
+def test_checkpoint_modes_give_the_same_gradient():
+    # the two-level checkpoints (True, "segments") save the rotation's linearisation
+    # (jaxpba.simulate.LINEARISED) from the outer recompute instead of recomputing it in
+    # the backward step: the gradient w.r.t. the scene (mass, inertia) and the initial
+    # spin must be that of the plain rollout, including steps of several rotation
+    # sub-steps (dt |omega| up to ~3 rad)
+    scene = rb.RigidScene.create([rb.box((0.2, 0.3, 0.4), density=500.0)], effects=[rb.Gravity.create()])
+
+    def loss(scene, w0, ck):
+        s = scene.initial_state(x=[[0.0, 0.0, 0.0]], v=[[0.3, 0.0, 0.0]], omega=w0)
+        traj = jaxpba.simulate(scene, s, 5e-2, 24, save_every=4, checkpoint=ck)
+        return jnp.sum(traj.frames.q * jnp.array([1.0, -1.0, 2.0, 0.5])) + jnp.sum(traj.final.L[0] ** 2)
+
+    w0 = jnp.array([[40.0, 60.0, -20.0]])
+    gs = jax.jit(lambda sc, w: [jax.grad(loss, argnums=(0, 1))(sc, w, ck)
+                                for ck in (False, True, "segments")])(scene, w0)
+    ref = jax.tree_util.tree_leaves(gs[0])
+    assert max(float(jnp.abs(a).max()) for a in ref) > 1e-3
+    for g in gs[1:]:
+        for a, b in zip(ref, jax.tree_util.tree_leaves(g)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-12)
