@@ -279,3 +279,28 @@ def test_impulse_sweeps_are_skipped_only_when_no_point_can_touch():
             np.testing.assert_allclose(a[0], b[0], rtol=1e-13, atol=1e-15)
         touched += bool(np.any(np.asarray(alone[0][0]) != v) or np.any(np.asarray(alone[2]) != 0))
     assert 5 <= touched <= 35                              # both sides of the boundary were tried
+
+
+def test_impulse_contact_vmapped_over_flying_and_landing_throws_equals_each_alone():
+    # under vmap the skip's predicate is batched (both branches run, then a select): a
+    # batch of one throw that stays in the air and one that lands must give each its own
+    # rollout and gradient, as when run alone (where the first skips every sweep)
+    contact = rb.ImpulseContact.create([rb.Plane.create()], restitution=0.3, friction=0.5)
+    scene = rb.RigidScene.create([rb.box((0.2, 0.4, 0.6), density=500.0)], effects=[rb.Gravity.create()],
+                                 contact=contact)
+
+    def end(vy):
+        st = scene.initial_state(x=jnp.asarray([[0.0, 0.32, 0.0]]), v=jnp.stack([0.5 + 0 * vy, vy, 0 * vy])[None],
+                                 omega=jnp.asarray([[1.0, 2.0, 0.0]]))
+        fin = jaxpba.simulate(scene, st, 1e-3, 60).final
+        return fin.x[0, 0] + fin.x[0, 1]
+
+    vg = jax.jit(jax.value_and_grad(end))
+    vys = jnp.asarray([3.0, -2.0])                         # up and away; down onto the ground
+    batch = jax.jit(jax.vmap(jax.value_and_grad(end)))(vys)
+    alone = [vg(a) for a in vys]
+    for i in range(2):
+        np.testing.assert_allclose(batch[0][i], alone[i][0], rtol=1e-12)
+        np.testing.assert_allclose(batch[1][i], alone[i][1], rtol=1e-10)
+    # the landing throw was stopped by the ground: its height gains less than free flight's
+    assert float(alone[1][0]) - 0.5 * 0.06 > 0.32 - 2.0 * 0.06 - 0.5 * 9.81 * 0.06 ** 2 + 1e-3
