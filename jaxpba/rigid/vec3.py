@@ -17,6 +17,8 @@ import jax.ad_checkpoint
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
+from ..simulate import LINEARISED
+
 __all__ = ["cross", "cross3", "skew", "mv", "inv3", "forward_jacobian"]
 
 
@@ -94,10 +96,10 @@ def forward_jacobian(fun):
     those of ``fun`` (the derivative to round-off). ``fun`` must be free of batch axes
     (``jax.vmap`` the result); its loops may be ``while_loop`` (forward mode only).
 
-    The value and J are named :data:`jaxpba.simulate.LINEARISED` (``checkpoint_name``): the two-level
-    checkpointing of :func:`jaxpba.simulate` saves them from its frame recompute, so the
-    step's own recompute in the backward pass does not run ``fun`` again (the rigid
-    throw's value-and-grad: 404 -> 377 kernels, 19 -> 15 ms a call).
+    The value and J are named :data:`jaxpba.simulate.LINEARISED` (``checkpoint_name``):
+    the two-level checkpointing of :func:`jaxpba.simulate` saves them from its frame
+    recompute, so the step's own recompute in the backward pass does not run ``fun``
+    again (the rigid throw's value-and-grad: 404 -> 377 kernels, 19 -> 15 ms a call).
     """
     f = jax.custom_jvp(fun)
 
@@ -121,7 +123,6 @@ def forward_jacobian(fun):
 
         basis = jnp.eye(flat.size, dtype=dtype)
         out, jac = jax.vmap(lambda e: jax.jvp(g, (flat,), (e,)), out_axes=(None, -1))(basis)
-        from ..simulate import LINEARISED
         out, jac = jax.ad_checkpoint.checkpoint_name((out, jac), LINEARISED)
         dx = jnp.concatenate([jnp.asarray(tangents[i]).reshape(-1).astype(dtype) for i in live])
         tan = jax.tree_util.tree_map(lambda J: jnp.sum(J * dx.astype(J.dtype), axis=-1), jac)
